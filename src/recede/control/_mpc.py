@@ -1,0 +1,142 @@
+"""The receding-horizon loop: update the belief, plan, act, shift the warm start, repeat."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from recede._tree import tree_map, tree_where
+from recede.models._protocol import State, WorldModel
+from recede.objectives._rollout import Objective
+from recede.planners._base import PlanResult
+
+__all__ = ["MPC", "MPCResult"]
+
+
+@dataclass(frozen=True)
+class MPCResult:
+    """One control step for ``B`` environments.
+
+    Attributes:
+        action: ``[B, A]`` to execute now.
+        actions: ``[B, H, A]`` the planned sequence.
+        predicted_return: ``[B]``.
+        nonfinite: ``[B]`` rollouts with a non-finite return during this step's search.
+        state: the latent state (posterior) that was planned from, leading dims ``[B]``.
+        plan: the planner's full :class:`~recede.planners.PlanResult`.
+    """
+
+    action: torch.Tensor
+    actions: torch.Tensor
+    predicted_return: torch.Tensor
+    nonfinite: torch.Tensor
+    state: State
+    plan: PlanResult
+
+
+class MPC:
+    """Model-predictive control with any shooting planner over any world model.
+
+    ``MPC(model, planner, discount=0.99)`` builds one :class:`~recede.objectives.Objective` (the
+    planner's horizon) and keeps, per environment, the latent state and the planner's warm start.
+
+    - The first observation after :meth:`reset` is encoded (``model.encode``); later ones update the
+      posterior with the action that was executed (``model.observe(state, action, obs)``).
+    - Observations may be one environment's (``[*obs_shape]``, e.g. ``[S]``) or a batch from a
+      Gymnasium vector env (``[B, *obs_shape]``); ``obs_ndim`` (default 1: vector observations) tells
+      them apart. Actions come back in the same form (NumPy for NumPy input).
+    - ``reset(rows)`` restarts only some environments (vector envs that auto-reset).
+
+    Args:
+        model: the world model.
+        planner: a shooting planner (``init``/``plan``/``shift``) whose bounds fit the environment.
+        discount, terminal_value, uncertainty_penalty, particles, compile: the objective's settings.
+        obs_ndim: rank of one observation (1 for vectors, 3 for images).
+        device: where the model and planning run.
+    """
+
+    def __init__(
+        self,
+        model: WorldModel,
+        planner: Any,
+        *,
+        discount: float = 0.99,
+        terminal_value: bool | Callable[[State], torch.Tensor] = True,
+        uncertainty_penalty: float = 0.0,
+        particles: int = 1,
+        compile: bool = False,
+        obs_ndim: int = 1,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        for name in ("init", "plan", "shift", "reset_rows"):
+            if not callable(getattr(planner, name, None)):
+                raise TypeError(f"planner must have init/plan/shift/reset_rows methods; {type(planner).__name__} lacks {name}")
+        self.model, self.planner = model, planner
+        self.objective = Objective(model, horizon=planner.horizon, discount=discount, terminal_value=terminal_value,
+                                   uncertainty_penalty=uncertainty_penalty, particles=particles, compile=compile)
+        self.obs_ndim, self.device = obs_ndim, torch.device(device)
+        self.reset()
+
+    def reset(self, rows: Any = None) -> None:
+        """Forget every environment (``rows=None``) or only ``rows`` (indices or a bool mask ``[B]``)."""
+        if rows is None:
+            self._state, self._warm, self._action, self._fresh = None, None, None, None
+            return
+        if self._fresh is None:
+            return
+        mask = torch.zeros_like(self._fresh)
+        mask[torch.as_tensor(rows, device=mask.device)] = True
+        self._fresh = self._fresh | mask
+
+    def _as_batch(self, obs: Any) -> tuple[torch.Tensor, bool, bool]:
+        is_numpy = not isinstance(obs, torch.Tensor)
+        x = torch.as_tensor(np.asarray(obs) if is_numpy else obs, device=self.device)
+        if x.is_floating_point():
+            x = x.to(torch.float32)
+        if x.dim() == self.obs_ndim:
+            return x.unsqueeze(0), False, is_numpy
+        if x.dim() == self.obs_ndim + 1:
+            return x, True, is_numpy
+        raise ValueError(f"obs must have {self.obs_ndim} dims (one env) or {self.obs_ndim + 1} (a batch), "
+                         f"got shape {tuple(x.shape)}")
+
+    @torch.no_grad()
+    def _belief(self, obs: torch.Tensor) -> State:
+        b = obs.shape[0]
+        if self._state is None:
+            self._fresh = torch.zeros(b, dtype=torch.bool, device=self.device)
+            self._warm = self.planner.init(b, device=self.device)
+            return self.model.encode(obs)
+        if self._fresh.shape[0] != b:
+            raise ValueError(f"got a batch of {b} observations after {self._fresh.shape[0]}; call reset() first")
+        posterior = self.model.observe(self._state, self._action, obs)
+        if self._fresh.any():
+            posterior = tree_where(self._fresh, self.model.encode(obs), posterior)
+            self._warm = self.planner.reset_rows(self._warm, self._fresh)
+            self._fresh = torch.zeros_like(self._fresh)
+        return posterior
+
+    def plan(self, obs: Any) -> MPCResult:
+        """Update the belief with ``obs``, plan, and advance: returns the step's :class:`MPCResult`.
+
+        The returned action is the one assumed executed at the next call's posterior update.
+        """
+        x, _, _ = self._as_batch(obs)
+        state = self._belief(x)
+        result = self.planner.plan(self.objective.bind(state), self._warm)
+        self._state = tree_map(lambda t: t.detach(), state)
+        self._action = result.action
+        self._warm = self.planner.shift(result.state)
+        return MPCResult(action=result.action, actions=result.actions, predicted_return=result.predicted_return,
+                         nonfinite=result.nonfinite, state=self._state, plan=result)
+
+    def act(self, obs: Any) -> Any:
+        """The action for ``obs``: ``[A]`` for one env, ``[B, A]`` for a batch; NumPy in, NumPy out."""
+        _, batched, is_numpy = self._as_batch(obs)
+        action = self.plan(obs).action
+        out = action if batched else action[0]
+        return out.cpu().numpy() if is_numpy else out

@@ -1,0 +1,63 @@
+"""Gymnasium-API environments and a lazy registry (the lowest layer: imports nothing else of recede).
+
+``recede.envs.make(name, **kwargs)`` builds an environment by name and ``recede.envs.names()`` lists
+the names. Importing this package registers recede's own Gymnasium ids
+(``recede/CartPoleBalance-v0``, ``recede/CartPoleSwingUp-v0``), so ``gymnasium.make`` finds them too.
+
+Registered names:
+
+- ``Pendulum-v1``, ``MountainCarContinuous-v0``: Gymnasium's classic-control tasks.
+- ``cartpole-balance`` (= ``recede/CartPoleBalance-v0``): continuous CartPole balance, mbrl-lib's task.
+- ``cartpole-swingup`` (= ``recede/CartPoleSwingUp-v0``): continuous CartPole swing-up from hanging down.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from recede.envs._cartpole import (
+    CARTPOLE_BALANCE_ID,
+    CARTPOLE_BALANCE_MAX_STEPS,
+    CARTPOLE_SWINGUP_ID,
+    CARTPOLE_SWINGUP_MAX_STEPS,
+    CartPoleBalanceEnv,
+    CartPoleSwingUpEnv,
+)
+from recede.envs._registry import EnvEntry, make, names, register
+
+__all__ = [
+    "make",
+    "names",
+    "register",
+    "EnvEntry",
+    "CartPoleBalanceEnv",
+    "CartPoleSwingUpEnv",
+    "CARTPOLE_BALANCE_ID",
+    "CARTPOLE_SWINGUP_ID",
+]
+
+
+def _register_gym_ids() -> None:
+    # Idempotent: a re-import (or importlib.reload) must not re-register with Gymnasium.
+    for env_id, entry_point, steps in (
+        (CARTPOLE_BALANCE_ID, "recede.envs._cartpole:CartPoleBalanceEnv", CARTPOLE_BALANCE_MAX_STEPS),
+        (CARTPOLE_SWINGUP_ID, "recede.envs._cartpole:CartPoleSwingUpEnv", CARTPOLE_SWINGUP_MAX_STEPS),
+    ):
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=steps)
+
+
+def _register_builtin() -> None:
+    for name, entry_point, description in (
+        ("Pendulum-v1", "Pendulum-v1", "Gymnasium Pendulum-v1 (swing up and hold a torque-limited pendulum)"),
+        ("MountainCarContinuous-v0", "MountainCarContinuous-v0", "Gymnasium MountainCarContinuous-v0"),
+        ("cartpole-balance", CARTPOLE_BALANCE_ID, "continuous CartPole balance (mbrl-lib), 200 steps"),
+        (CARTPOLE_BALANCE_ID, CARTPOLE_BALANCE_ID, "alias of cartpole-balance"),
+        ("cartpole-swingup", CARTPOLE_SWINGUP_ID, "continuous CartPole swing-up, 500 steps"),
+        (CARTPOLE_SWINGUP_ID, CARTPOLE_SWINGUP_ID, "alias of cartpole-swingup"),
+    ):
+        register(name, entry_point, description=description, overwrite=True)
+
+
+_register_gym_ids()
+_register_builtin()

@@ -1,0 +1,14 @@
+"""Search: shooting planners that see only an objective ``f(actions [B,N,H,A]) -> returns [B,N]``."""
+
+from recede.planners._base import GaussianState, PlanResult, ShootingPlanner
+from recede.planners._cem import CEM
+from recede.planners._gradient import GradientPlanner, GradientRefined
+from recede.planners._icem import ICEM, ICEMState, colored_noise
+from recede.planners._mppi import MPPI, mppi_weights
+from recede.planners._random_shooting import RandomShooting
+
+__all__ = [
+    "PlanResult", "GaussianState", "ICEMState", "ShootingPlanner",
+    "RandomShooting", "CEM", "ICEM", "MPPI", "GradientPlanner", "GradientRefined",
+    "mppi_weights", "colored_noise",
+]

@@ -1,0 +1,81 @@
+"""Cross-entropy method (PlaNet's planner): refit a Gaussian to the elite sequences each iteration."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from recede._shapes import check_range
+from recede.planners._base import BestTracker, GaussianState, Objective, PlanResult, ShootingPlanner, take
+
+__all__ = ["CEM"]
+
+
+class CEM(ShootingPlanner):
+    """CEM over action sequences.
+
+    Samples are drawn from ``N(mean, std)`` and clipped to the bounds (a clipped normal: the spread
+    does not narrow at the bounds, which fails swing-up tasks); the ``elites`` best refit the Gaussian.
+
+    Args (beyond :class:`ShootingPlanner`'s):
+        elites: ``K``, how many best samples refit the Gaussian.
+        momentum: ``α`` in [0, 1): ``new = α·old + (1 − α)·elite statistics`` (0: plain CEM).
+        min_std: floor on the std, scalar or ``[A]`` (keeps a little exploration).
+        return_best: return the best sequence evaluated (exact predicted return); ``False`` returns
+            the final mean, with the mean elite return of the last iteration as predicted return.
+    """
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        samples: int = 500,
+        iterations: int = 5,
+        elites: int = 50,
+        action_low: float | Sequence[float] | torch.Tensor,
+        action_high: float | Sequence[float] | torch.Tensor,
+        action_dim: int | None = None,
+        init_std: float | Sequence[float] | torch.Tensor | None = None,
+        momentum: float = 0.0,
+        min_std: float = 1e-3,
+        return_best: bool = True,
+        seed: int | None = 0,
+        callback=None,
+    ) -> None:
+        super().__init__(horizon=horizon, samples=samples, iterations=iterations, action_low=action_low,
+                         action_high=action_high, action_dim=action_dim, init_std=init_std, seed=seed,
+                         callback=callback)
+        if not isinstance(elites, int) or not 1 <= elites <= samples:
+            raise ValueError(f"elites must be an int in [1, samples={samples}], got {elites!r}")
+        check_range("momentum", momentum, 0.0, 0.999)
+        self.elites, self.momentum, self.min_std, self.return_best = elites, float(momentum), float(min_std), return_best
+
+    @torch.no_grad()
+    def plan(self, objective: Objective, state: GaussianState) -> PlanResult:
+        """Search: ``objective(actions [B,N,H,A]) -> [B,N]`` from warm start ``state`` (mean/std ``[B,H,A]``)."""
+        b, mean = self._check(objective, state)
+        std = state.std
+        best = BestTracker(self.clip(mean))
+        nonfinite = torch.zeros(b, dtype=torch.long, device=mean.device)
+        shape = (b, self.samples, self.horizon, self.action_dim)
+        a = self.momentum
+        elite_mean_return = None
+        for i in range(self.iterations):
+            samples = self.clip(mean[:, None] + std[:, None] * self._randn(shape, mean))
+            returns = self._evaluate(objective, samples)
+            nonfinite += (returns == float("-inf")).sum(dim=1)
+            top, idx = returns.topk(self.elites, dim=1)
+            elites = take(samples, idx)
+            mean = a * mean + (1 - a) * elites.mean(dim=1)
+            std = (a * std + (1 - a) * elites.std(dim=1, unbiased=False)).clamp_min(self.min_std)
+            best.update(samples, returns)
+            elite_mean_return = top.mean(dim=1)
+            self._notify(i, returns=returns, mean=mean, std=std, best_return=best.returns)
+        if self.return_best:
+            actions, predicted = best.actions, best.returns
+        else:
+            actions, predicted = self.clip(mean), elite_mean_return
+        actions = self._finite_or(actions, best.actions)
+        return PlanResult(action=actions[:, 0], actions=actions, predicted_return=predicted, nonfinite=nonfinite,
+                          evaluations=self.samples * self.iterations, state=GaussianState(mean=mean, std=std))
