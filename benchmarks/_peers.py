@@ -180,8 +180,9 @@ class RecedeAdapter(Adapter):
         self.batch = batch or wl.batch
         H = horizon or wl.horizon
         model = recede.FunctionModel(step=wl.step, reward=wl.reward)
+        # recede's Objective takes terminal_value=False for "none" (True would use model.value)
         self.objective = recede.Objective(model, horizon=H, discount=1.0, compile=compile,
-                                          terminal_value=terminal_value)
+                                          terminal_value=terminal_value if terminal_value is not None else False)
         common = dict(horizon=H, samples=wl.samples, action_low=list(wl.low), action_high=list(wl.high),
                       seed=seed)
         if algo == "MPPI":

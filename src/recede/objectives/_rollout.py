@@ -100,7 +100,7 @@ class Objective:
             raise TypeError(f"terminal_value must be True, False or a callable, got {terminal_value!r}")
         self._terminated = getattr(model, "terminated", None)
         self._uncertainty = getattr(model, "uncertainty", None) if uncertainty_penalty > 0 else None
-        self._returns = torch.compile(self._rollout_returns, dynamic=False) if compile else self._rollout_returns
+        self._returns = torch.compile(self._rollout_returns) if compile else self._rollout_returns
         self.compiled = compile
 
     @property

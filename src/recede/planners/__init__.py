@@ -6,9 +6,10 @@ from recede.planners._gradient import GradientPlanner, GradientRefined
 from recede.planners._icem import ICEM, ICEMState, colored_noise
 from recede.planners._mppi import MPPI, mppi_weights
 from recede.planners._random_shooting import RandomShooting
+from recede.planners._registry import make_planner, planner_names
 
 __all__ = [
     "PlanResult", "GaussianState", "ICEMState", "ShootingPlanner",
     "RandomShooting", "CEM", "ICEM", "MPPI", "GradientPlanner", "GradientRefined",
-    "mppi_weights", "colored_noise",
+    "mppi_weights", "colored_noise", "make_planner", "planner_names",
 ]

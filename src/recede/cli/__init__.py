@@ -1,0 +1,23 @@
+"""The ``recede`` command line: the only place that parses arguments or reads config files."""
+
+from __future__ import annotations
+
+import click
+
+from recede.cli._plan import plan
+
+__all__ = ["main", "cli"]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="recede")
+def cli() -> None:
+    """recede: planning in the latent space of world models."""
+
+
+cli.add_command(plan)
+
+
+def main() -> None:
+    """Entry point of the ``recede`` script."""
+    cli()
