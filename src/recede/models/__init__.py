@@ -22,3 +22,13 @@ __all__ += [
     "oracle_for",
     "oracle_names",
 ]
+
+from recede.models._ensemble import (  # noqa: E402
+    PROPAGATIONS,
+    EnsembleModel,
+    FitReport,
+    ObservationReward,
+    known_reward,
+)
+
+__all__ += ["EnsembleModel", "FitReport", "ObservationReward", "known_reward", "PROPAGATIONS"]

@@ -1,0 +1,265 @@
+"""A replay buffer of whole episodes, kept as NumPy arrays and persisted one file per episode.
+
+An episode of ``T`` steps holds ``obs [T + 1, *obs_shape]`` (the first observation and each one after
+a step), ``action [T, A]``, ``reward [T]``, ``terminated [T]`` and ``truncated [T]`` (bool). Flat
+transitions (``obs, action, next_obs, reward, terminated``) and fixed-length sequences are read off
+the episodes.
+
+Persistence (``ReplayBuffer(directory=...)``): each finished episode is written once, atomically, as
+``episode_000007.npz``; the episode being collected is rewritten as ``pending.npz`` after every step
+(:meth:`EpisodeWriter.flush`). A process killed at any moment therefore loses no stored transition:
+on reopening, a leftover ``pending.npz`` becomes a finished episode marked ``interrupted`` (its last
+step ``truncated``), so its transitions still train models.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recede._io import atomic_save_npz, load_npz
+
+__all__ = ["Episode", "ReplayBuffer", "EpisodeWriter", "Transitions", "Sequences"]
+
+_KEYS = ("obs", "action", "reward", "terminated", "truncated")
+_EPISODE_RE = re.compile(r"^episode_(\d{6,})\.npz$")
+PENDING = "pending.npz"
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode: ``obs [T+1, ...]``, ``action [T, A]``, ``reward [T]``, ``terminated``/``truncated [T]``.
+
+    ``info`` is a small dict of numbers/strings kept beside the arrays (e.g. ``{"kind": "seed"}``).
+    """
+
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        t = self.action.shape[0]
+        if self.obs.shape[0] != t + 1:
+            raise ValueError(f"Episode: obs must have T + 1 = {t + 1} rows for T = {t} actions, got {self.obs.shape[0]}")
+        for name in ("reward", "terminated", "truncated"):
+            if getattr(self, name).shape != (t,):
+                raise ValueError(f"Episode: {name} must have shape [T] = ({t},), got {getattr(self, name).shape}")
+
+    def __len__(self) -> int:
+        return int(self.action.shape[0])
+
+    @property
+    def total_reward(self) -> float:
+        return float(self.reward.sum())
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: getattr(self, k) for k in _KEYS}
+        for k, v in self.info.items():
+            out[f"info.{k}"] = np.asarray(v)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> Episode:
+        missing = [k for k in _KEYS if k not in arrays]
+        if missing:
+            raise ValueError(f"episode file lacks arrays {missing}")
+        info = {}
+        for k, v in arrays.items():
+            if k.startswith("info."):
+                v = np.asarray(v)
+                info[k[5:]] = v.item() if v.ndim == 0 else v.tolist()
+        return cls(*(np.asarray(arrays[k]) for k in _KEYS), info=info)
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """Flat transitions: ``obs [M, ...]``, ``action [M, A]``, ``next_obs [M, ...]``, ``reward [M]``, ``terminated [M]``."""
+
+    obs: np.ndarray
+    action: np.ndarray
+    next_obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.action.shape[0])
+
+
+@dataclass(frozen=True)
+class Sequences:
+    """A batch of sequences of length ``T``: ``obs [B, T+1, ...]``, ``action [B, T, A]``, ``reward [B, T]``,
+    ``terminated [B, T]``."""
+
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+
+
+class EpisodeWriter:
+    """Collects one episode step by step; :meth:`flush` writes what it holds to ``pending.npz``."""
+
+    def __init__(self, buffer: ReplayBuffer, obs: np.ndarray, info: dict[str, Any] | None = None) -> None:
+        self.buffer = buffer
+        self.obs = [np.asarray(obs, dtype=buffer.obs_dtype)]
+        self.action: list[np.ndarray] = []
+        self.reward: list[float] = []
+        self.terminated: list[bool] = []
+        self.truncated: list[bool] = []
+        self.info = dict(info or {})
+
+    def __len__(self) -> int:
+        return len(self.action)
+
+    def add(self, action: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, *,
+            flush: bool = True) -> None:
+        """Record one step (and, with ``flush``, make it durable before returning)."""
+        self.action.append(np.asarray(action, dtype=np.float32).reshape(-1))
+        self.reward.append(float(reward))
+        self.obs.append(np.asarray(next_obs, dtype=self.buffer.obs_dtype))
+        self.terminated.append(bool(terminated))
+        self.truncated.append(bool(truncated))
+        if flush:
+            self.flush()
+
+    def episode(self, *, interrupted: bool = False) -> Episode:
+        trunc = np.asarray(self.truncated, dtype=bool)
+        if interrupted and len(trunc):
+            trunc = trunc.copy()
+            trunc[-1] = True
+        a_dim = self.buffer.action_dim
+        action = np.stack(self.action) if self.action else np.zeros((0, a_dim or 0), np.float32)
+        info = dict(self.info)
+        if interrupted:
+            info["interrupted"] = 1
+        return Episode(np.stack(self.obs), action, np.asarray(self.reward, dtype=np.float32),
+                       np.asarray(self.terminated, dtype=bool), trunc, info)
+
+    def flush(self) -> None:
+        """Write the steps so far to the buffer's ``pending.npz`` (no-op for an in-memory buffer)."""
+        if self.buffer.directory is not None:
+            atomic_save_npz(self.buffer.directory / PENDING, self.episode().arrays())
+
+    def finish(self) -> Episode:
+        """Store the episode in the buffer (durably) and drop ``pending.npz``."""
+        return self.buffer.add(self.episode())
+
+
+class ReplayBuffer:
+    """Whole episodes, in memory and (with ``directory``) on disk.
+
+    Args:
+        directory: where episodes are persisted; existing episodes there are loaded, and a leftover
+            ``pending.npz`` (a run killed mid-episode) is stored as an interrupted episode.
+        obs_dtype: dtype observations are stored in.
+    """
+
+    def __init__(self, directory: str | os.PathLike | None = None, *, obs_dtype: Any = np.float32) -> None:
+        self.directory = None if directory is None else Path(directory)
+        self.obs_dtype = np.dtype(obs_dtype)
+        self.episodes: list[Episode] = []
+        self.action_dim: int | None = None
+        if self.directory is not None:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            self._load()
+
+    # -------------------------------------------------------------------------------- persistence
+    def _episode_files(self) -> list[Path]:
+        assert self.directory is not None
+        files = [p for p in self.directory.iterdir() if _EPISODE_RE.match(p.name)]
+        return sorted(files, key=lambda p: int(_EPISODE_RE.match(p.name).group(1)))
+
+    def _load(self) -> None:
+        for i, p in enumerate(self._episode_files()):
+            n = int(_EPISODE_RE.match(p.name).group(1))
+            if n != i:
+                raise ValueError(f"replay directory {self.directory} is missing episode {i} (found {p.name})")
+            self._append(Episode.from_arrays(load_npz(p)))
+        pending = self.directory / PENDING
+        if pending.exists():
+            ep = Episode.from_arrays(load_npz(pending))
+            if len(ep) > 0:
+                trunc = ep.truncated.copy()
+                trunc[-1] = True
+                ep = Episode(ep.obs, ep.action, ep.reward, ep.terminated, trunc, {**ep.info, "interrupted": 1})
+                self.add(ep)
+            else:
+                pending.unlink()
+
+    def _append(self, ep: Episode) -> None:
+        if len(ep) and self.action_dim is None:
+            self.action_dim = int(ep.action.shape[1])
+        self.episodes.append(ep)
+
+    def add(self, episode: Episode) -> Episode:
+        """Store a finished episode (on disk first, atomically, then in memory); returns it."""
+        if not isinstance(episode, Episode):
+            raise TypeError(f"add expects an Episode, got {type(episode).__name__}")
+        if self.directory is not None:
+            atomic_save_npz(self.directory / f"episode_{len(self.episodes):06d}.npz", episode.arrays())
+            pending = self.directory / PENDING
+            if pending.exists():
+                pending.unlink()
+        self._append(episode)
+        return episode
+
+    def start_episode(self, obs: Any, info: dict[str, Any] | None = None) -> EpisodeWriter:
+        """Begin collecting an episode from its first observation."""
+        return EpisodeWriter(self, obs, info)
+
+    # -------------------------------------------------------------------------------- reading
+    def __len__(self) -> int:
+        """The number of stored episodes."""
+        return len(self.episodes)
+
+    def __iter__(self) -> Iterator[Episode]:
+        return iter(self.episodes)
+
+    @property
+    def num_transitions(self) -> int:
+        return sum(len(e) for e in self.episodes)
+
+    def transitions(self) -> Transitions:
+        """Every stored step as flat arrays (the episode boundary is respected: no cross-episode pairs)."""
+        eps = [e for e in self.episodes if len(e)]
+        if not eps:
+            raise ValueError("the replay buffer holds no transitions yet")
+        return Transitions(
+            obs=np.concatenate([e.obs[:-1] for e in eps]),
+            action=np.concatenate([e.action for e in eps]),
+            next_obs=np.concatenate([e.obs[1:] for e in eps]),
+            reward=np.concatenate([e.reward for e in eps]),
+            terminated=np.concatenate([e.terminated for e in eps]),
+        )
+
+    def sample_sequences(self, batch_size: int, length: int, *, rng: np.random.Generator) -> Sequences:
+        """``batch_size`` sub-sequences of ``length`` steps, uniformly over valid start points.
+
+        Only episodes with at least ``length`` steps are used; starts are weighted so that every valid
+        window is equally likely.
+        """
+        if length < 1 or batch_size < 1:
+            raise ValueError(f"batch_size and length must be >= 1, got {batch_size}, {length}")
+        eps = [e for e in self.episodes if len(e) >= length]
+        if not eps:
+            raise ValueError(f"no stored episode has {length} steps")
+        windows = np.array([len(e) - length + 1 for e in eps], dtype=np.float64)
+        which = rng.choice(len(eps), size=batch_size, p=windows / windows.sum())
+        starts = rng.integers(0, windows[which].astype(np.int64))
+        obs, act, rew, term = [], [], [], []
+        for i, s in zip(which, starts, strict=True):
+            e = eps[i]
+            obs.append(e.obs[s : s + length + 1])
+            act.append(e.action[s : s + length])
+            rew.append(e.reward[s : s + length])
+            term.append(e.terminated[s : s + length])
+        return Sequences(np.stack(obs), np.stack(act), np.stack(rew), np.stack(term))

@@ -1,0 +1,487 @@
+"""The tree walk, compiled with numba: selection, expansion and backup for ``B`` roots per call.
+
+The Python driver (``_search.py``) calls :func:`step` once per simulation. One call backs up the
+leaves the model has just evaluated (if any) and then walks every root down to its next leaf, so the
+interpreter crosses into compiled code once per simulation however large ``B`` is. Inside, the loop
+over roots is compiled; the only Python-level loop of a search is the one over simulations.
+
+Layout (one row per root ``b``, ``M`` node slots, ``A`` actions; node 0 is the root)::
+
+    parents, action_from_parent, node_visits        int32   [B, M]
+    node_values, raw_values                         float32 [B, M]
+    children_index, children_visits                 int32   [B, M, A]   (-1: edge not expanded)
+    children_rewards, children_discounts,
+    children_values, prior_logits, prior            float32 [B, M, A]
+    node_count                                      int32   [B]
+    minmax                                          float64 [B, 2]      (lowest, highest Q seen)
+
+``prior_logits`` are normalised log-probabilities (``-inf``: the action is never selected).
+The root's search-time prior (masked, with Dirichlet noise) lives apart in ``root_logits`` /
+``root_prior [B, A]`` so that the stored tree only ever holds what the model said.
+
+``children_discounts`` already carry the sign of a two-player game (``-gamma``): every Q in the
+tree, ``r + d * V(child)``, is from the point of view of the player who moves at the parent.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["step", "extract_subtree", "sequence_of_considered_visits", "considered_visits_table",
+           "recompute_minmax", "root_summary", "MODE_PUCT", "MODE_GUMBEL", "QNORM_TREE", "QNORM_SIBLINGS"]
+
+MODE_PUCT = 0
+MODE_GUMBEL = 1
+QNORM_TREE = 0  # MuZero: min-max of Q over the whole tree
+QNORM_SIBLINGS = 1  # mctx's default: min-max over the parent's value and its children's Q
+
+_EPS = 1e-8
+_LOW_LOGIT = -1e9
+_TINY = 1.1754944e-38  # float32 tiny, as mctx's mixed value
+
+
+# --------------------------------------------------------------------------------------- Gumbel helpers
+def sequence_of_considered_visits(max_considered: int, num_simulations: int) -> list[int]:
+    """Sequential halving's visit schedule at the root (Danihelka et al. 2022, as in mctx).
+
+    Entry ``k`` is the visit count an action must have to be chosen at simulation ``k``: each
+    phase gives every surviving action the same number of visits, then halves the survivors.
+    """
+    if max_considered <= 1:
+        return list(range(num_simulations))
+    log2max = int(math.ceil(math.log2(max_considered)))
+    sequence: list[int] = []
+    visits = [0] * max_considered
+    considered = max_considered
+    while len(sequence) < num_simulations:
+        extra = max(1, int(num_simulations / (log2max * considered)))
+        for _ in range(extra):
+            sequence.extend(visits[:considered])
+            for i in range(considered):
+                visits[i] += 1
+        considered = max(2, considered // 2)
+    return sequence[:num_simulations]
+
+
+def considered_visits_table(max_considered: int, num_simulations: int) -> np.ndarray:
+    """``table[m, k]``: the schedule for ``m`` considered actions, ``int32 [max_considered + 1, S]``."""
+    rows = [sequence_of_considered_visits(m, num_simulations) for m in range(max_considered + 1)]
+    return np.asarray(rows, dtype=np.int32).reshape(max_considered + 1, num_simulations)
+
+
+# --------------------------------------------------------------------------------------- node helpers
+@njit(cache=True, nogil=True)
+def _completed_q(b, n, is_root, children_visits, children_rewards, children_discounts, children_values,
+                 prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                 rescale, mixed, out):
+    """Gumbel MuZero's completed Q of node ``n`` (mctx's ``qtransform_completed_by_mix_value``)."""
+    A = out.shape[0]
+    sum_visits = 0
+    max_visit = 0
+    sum_probs = 0.0
+    for a in range(A):
+        nv = children_visits[b, n, a]
+        sum_visits += nv
+        if nv > max_visit:
+            max_visit = nv
+        if nv > 0:
+            lg = root_logits[b, a] if is_root else prior_logits[b, n, a]
+            sum_probs += max(_TINY, math.exp(lg))
+    if mixed:
+        weighted = 0.0
+        if sum_visits > 0:
+            for a in range(A):
+                if children_visits[b, n, a] > 0:
+                    lg = root_logits[b, a] if is_root else prior_logits[b, n, a]
+                    q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
+                    weighted += max(_TINY, math.exp(lg)) * q / sum_probs
+        value = (raw_values[b, n] + sum_visits * weighted) / (sum_visits + 1)
+    else:
+        value = node_values[b, n]
+    lo = np.inf
+    hi = -np.inf
+    for a in range(A):
+        if children_visits[b, n, a] > 0:
+            q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
+        else:
+            q = value
+        out[a] = q
+        if q < lo:
+            lo = q
+        if q > hi:
+            hi = q
+    scale = (maxvisit_init + max_visit) * value_scale
+    if rescale:
+        den = max(hi - lo, _EPS)
+        for a in range(A):
+            out[a] = scale * (out[a] - lo) / den
+    else:
+        for a in range(A):
+            out[a] = scale * out[a]
+
+
+@njit(cache=True, nogil=True)
+def _select_puct(b, n, is_root, node_visits, node_values, children_visits, children_rewards,
+                 children_discounts, children_values, prior_logits, prior, root_logits, root_prior,
+                 minmax, qnorm, c1, c2):
+    A = children_visits.shape[2]
+    nvis = node_visits[b, n]
+    pb_c = (c1 + math.log((nvis + c2 + 1.0) / c2)) * math.sqrt(nvis)
+    if qnorm == QNORM_TREE:
+        lo = minmax[b, 0]
+        hi = minmax[b, 1]
+    else:
+        lo = node_values[b, n]
+        hi = lo
+        for a in range(A):
+            if children_visits[b, n, a] > 0:
+                q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
+                if q < lo:
+                    lo = q
+                if q > hi:
+                    hi = q
+    den = max(hi - lo, _EPS)
+    best = -np.inf
+    best_a = -1
+    first_valid = -1
+    for a in range(A):
+        if is_root:
+            lg = root_logits[b, a]
+            p = root_prior[b, a]
+        else:
+            lg = prior_logits[b, n, a]
+            p = prior[b, n, a]
+        if lg == -np.inf:
+            continue
+        if first_valid < 0:
+            first_valid = a
+        nv = children_visits[b, n, a]
+        score = p * pb_c / (1.0 + nv)
+        if nv > 0:
+            q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
+            qs = (q - lo) / den
+            if qs < 0.0:
+                qs = 0.0
+            elif qs > 1.0:
+                qs = 1.0
+            score += qs
+        if score > best:
+            best = score
+            best_a = a
+    if best_a < 0:  # every action masked (or NaN scores): keep walking on a valid action, else 0
+        best_a = first_valid if first_valid >= 0 else 0
+    return best_a
+
+
+@njit(cache=True, nogil=True)
+def _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts, children_values,
+                            prior_logits, root_logits, raw_values, node_values, value_scale,
+                            maxvisit_init, rescale, mixed, tmp):
+    A = children_visits.shape[2]
+    _completed_q(b, n, False, children_visits, children_rewards, children_discounts, children_values,
+                 prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                 rescale, mixed, tmp)
+    m = -np.inf
+    sum_visits = 0
+    for a in range(A):
+        sum_visits += children_visits[b, n, a]
+        lg = prior_logits[b, n, a]
+        if lg != -np.inf:
+            z = lg + tmp[a]
+            if z > m:
+                m = z
+    tot = 0.0
+    for a in range(A):
+        lg = prior_logits[b, n, a]
+        if lg != -np.inf:
+            e = math.exp(lg + tmp[a] - m)
+            tmp[a] = e
+            tot += e
+        else:
+            tmp[a] = 0.0
+    best = -np.inf
+    best_a = -1
+    for a in range(A):
+        if prior_logits[b, n, a] == -np.inf:
+            continue
+        score = tmp[a] / tot - children_visits[b, n, a] / (1.0 + sum_visits)
+        if score > best:
+            best = score
+            best_a = a
+    if best_a < 0:
+        best_a = 0
+    return best_a
+
+
+@njit(cache=True, nogil=True)
+def _select_gumbel_root(b, sim, children_visits, children_rewards, children_discounts, children_values,
+                        prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                        rescale, mixed, gumbel, root_new_visits, considered, table, tmp):
+    A = children_visits.shape[2]
+    _completed_q(b, 0, True, children_visits, children_rewards, children_discounts, children_values,
+                 prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                 rescale, mixed, tmp)
+    cv = table[considered[b], min(sim, table.shape[1] - 1)]
+    best = -np.inf
+    best_a = -1
+    fallback = -np.inf
+    fallback_a = -1
+    for a in range(A):
+        lg = root_logits[b, a]
+        if lg == -np.inf:
+            continue
+        s = max(_LOW_LOGIT, gumbel[b, a] + lg + tmp[a])
+        if s > fallback:
+            fallback = s
+            fallback_a = a
+        if root_new_visits[b, a] == cv and s > best:
+            best = s
+            best_a = a
+    if best_a < 0:
+        best_a = fallback_a if fallback_a >= 0 else 0
+    return best_a
+
+
+# --------------------------------------------------------------------------------------- one simulation
+@njit(cache=True, nogil=True)
+def step(
+    # the tree
+    parents, action_from_parent, node_visits, node_values, raw_values,
+    children_index, children_visits, children_rewards, children_discounts, children_values,
+    prior_logits, prior, node_count, minmax,
+    # the root's search-time data
+    root_logits, root_prior, gumbel, root_new_visits, considered, table,
+    # the model's answer for the pending leaves (ignored unless pending)
+    pending, in_reward, in_discount, in_logits, in_value,
+    # the leaves: read when pending, then overwritten with the next ones (unless select is False)
+    leaf_parent, leaf_action, leaf_node, out_parent_flat, out_action, out_leaf_flat,
+    # settings
+    select, sim, mode, qnorm, c1, c2, value_scale, maxvisit_init, rescale, mixed, discount_sign,
+    max_depth, tmp, nonfinite,
+):
+    """Back up the pending leaves (if ``pending``), then pick the next leaf of every root (if ``select``).
+
+    ``sim`` is the index of the simulation about to be selected (counted within this search).
+    ``out_parent_flat[b] = b * M + parent`` and ``out_leaf_flat[b] = b * M + leaf`` index the
+    flattened ``[B * M, ...]`` embedding buffers; ``out_action [B]`` is the action to evaluate.
+    ``nonfinite[0]`` counts model answers with a NaN/inf reward, discount or value, or NaN logits.
+    """
+    B = parents.shape[0]
+    M = parents.shape[1]
+    A = children_index.shape[2]
+    if pending:
+        for b in range(B):
+            p = leaf_parent[b]
+            a = leaf_action[b]
+            c = leaf_node[b]
+            r = np.float64(in_reward[b])
+            d = np.float64(in_discount[b]) * discount_sign
+            v = np.float64(in_value[b])
+            bad = not (math.isfinite(r) and math.isfinite(d) and math.isfinite(v))
+            if bad:
+                r = 0.0 if not math.isfinite(r) else r
+                d = 0.0 if not math.isfinite(d) else d
+                v = 0.0 if not math.isfinite(v) else v
+            if children_index[b, p, a] < 0:
+                # first expansion of this edge: a new node
+                children_index[b, p, a] = c
+                parents[b, c] = p
+                action_from_parent[b, c] = a
+                m = -np.inf
+                for j in range(A):
+                    x = np.float64(in_logits[b, j])
+                    if math.isnan(x) or x == np.inf:
+                        x = 0.0
+                        bad = True
+                    if x > m:
+                        m = x
+                if m == -np.inf:  # the model masked every action: treat them as equal
+                    for j in range(A):
+                        prior_logits[b, c, j] = -math.log(A)
+                        prior[b, c, j] = 1.0 / A
+                else:
+                    tot = 0.0
+                    for j in range(A):
+                        x = np.float64(in_logits[b, j])
+                        if not math.isnan(x) and x != np.inf:
+                            tot += math.exp(x - m)
+                    lt = math.log(tot)
+                    for j in range(A):
+                        x = np.float64(in_logits[b, j])
+                        if math.isnan(x) or x == np.inf:
+                            x = m
+                        lg = x - m - lt
+                        prior_logits[b, c, j] = lg
+                        prior[b, c, j] = math.exp(lg)
+                node_values[b, c] = v
+                node_visits[b, c] = 1
+            else:
+                # max_depth re-evaluation of an existing leaf: one more visit of it
+                cnt = node_visits[b, c]
+                node_values[b, c] = (node_values[b, c] * cnt + v) / (cnt + 1)
+                node_visits[b, c] = cnt + 1
+            if bad:
+                nonfinite[0] += 1
+            children_rewards[b, p, a] = r
+            children_discounts[b, p, a] = d
+            raw_values[b, c] = v
+            g = v
+            n = c
+            while n != 0:
+                par = parents[b, n]
+                act = action_from_parent[b, n]
+                rr = children_rewards[b, par, act]
+                dd = children_discounts[b, par, act]
+                g = rr + dd * g
+                cnt = node_visits[b, par]
+                node_values[b, par] = (node_values[b, par] * cnt + g) / (cnt + 1)
+                node_visits[b, par] = cnt + 1
+                children_visits[b, par, act] += 1
+                children_values[b, par, act] = node_values[b, n]
+                if qnorm == QNORM_TREE:
+                    q = rr + dd * np.float64(node_values[b, n])
+                    if q < minmax[b, 0]:
+                        minmax[b, 0] = q
+                    if q > minmax[b, 1]:
+                        minmax[b, 1] = q
+                if par == 0:
+                    root_new_visits[b, act] += 1
+                n = par
+    if not select:
+        return
+    for b in range(B):
+        n = 0
+        depth = 0
+        while True:
+            if mode == MODE_PUCT:
+                a = _select_puct(b, n, n == 0, node_visits, node_values, children_visits, children_rewards,
+                                 children_discounts, children_values, prior_logits, prior, root_logits,
+                                 root_prior, minmax, qnorm, c1, c2)
+            elif n == 0:
+                a = _select_gumbel_root(b, sim, children_visits, children_rewards, children_discounts,
+                                        children_values, prior_logits, root_logits, raw_values, node_values,
+                                        value_scale, maxvisit_init, rescale, mixed, gumbel, root_new_visits,
+                                        considered, table, tmp)
+            else:
+                a = _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts,
+                                            children_values, prior_logits, root_logits, raw_values,
+                                            node_values, value_scale, maxvisit_init, rescale, mixed, tmp)
+            c = children_index[b, n, a]
+            depth += 1
+            if c < 0 or depth >= max_depth:
+                break
+            n = c
+        if c < 0:
+            c = node_count[b]
+            node_count[b] = c + 1
+        leaf_parent[b] = n
+        leaf_action[b] = a
+        leaf_node[b] = c
+        out_parent_flat[b] = b * M + n
+        out_action[b] = a
+        out_leaf_flat[b] = b * M + c
+
+
+# --------------------------------------------------------------------------------------- after a search
+@njit(cache=True, nogil=True)
+def root_summary(children_visits, children_rewards, children_discounts, children_values, prior_logits,
+                 root_logits, raw_values, node_values, value_scale, maxvisit_init, rescale, mixed,
+                 qvalues, completed):
+    """Root Q-values ``[B, A]`` (0 where unvisited) and Gumbel's completed Q ``[B, A]``."""
+    B = children_visits.shape[0]
+    A = children_visits.shape[2]
+    tmp = np.empty(A, dtype=np.float64)
+    for b in range(B):
+        for a in range(A):
+            if children_visits[b, 0, a] > 0:
+                qvalues[b, a] = children_rewards[b, 0, a] + children_discounts[b, 0, a] * children_values[b, 0, a]
+            else:
+                qvalues[b, a] = 0.0
+        _completed_q(b, 0, True, children_visits, children_rewards, children_discounts, children_values,
+                     prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                     rescale, mixed, tmp)
+        for a in range(A):
+            completed[b, a] = tmp[a]
+
+
+@njit(cache=True, nogil=True)
+def recompute_minmax(node_count, children_visits, children_rewards, children_discounts, children_values,
+                     minmax):
+    """Lowest and highest Q over every visited edge of each row (for a reused subtree)."""
+    B = children_visits.shape[0]
+    A = children_visits.shape[2]
+    for b in range(B):
+        lo = np.inf
+        hi = -np.inf
+        for n in range(node_count[b]):
+            for a in range(A):
+                if children_visits[b, n, a] > 0:
+                    q = children_rewards[b, n, a] + children_discounts[b, n, a] * np.float64(children_values[b, n, a])
+                    if q < lo:
+                        lo = q
+                    if q > hi:
+                        hi = q
+        minmax[b, 0] = lo
+        minmax[b, 1] = hi
+
+
+@njit(cache=True, nogil=True)
+def extract_subtree(action, node_count, parents, action_from_parent, node_visits, node_values, raw_values,
+                    children_index, children_visits, children_rewards, children_discounts, children_values,
+                    prior_logits, prior,
+                    o_count, o_parents, o_action_from_parent, o_node_visits, o_node_values, o_raw_values,
+                    o_children_index, o_children_visits, o_children_rewards, o_children_discounts,
+                    o_children_values, o_prior_logits, o_prior, o_source_flat):
+    """Copy, per row, the subtree under the root's child ``action[b]`` into the ``o_*`` arrays.
+
+    Nodes are renumbered breadth-first (the new root is node 0). ``o_source_flat[b, j]`` is the flat
+    embedding index ``b * M_old + old`` of new node ``j`` (for gathering the embeddings), -1 past the
+    end. A row whose child was never expanded gets ``o_count[b] = 0`` (no subtree).
+    """
+    B = parents.shape[0]
+    M = parents.shape[1]
+    A = children_index.shape[2]
+    remap = np.empty(M, dtype=np.int32)
+    queue = np.empty(M, dtype=np.int32)
+    for b in range(B):
+        start = children_index[b, 0, action[b]]
+        if start < 0:
+            o_count[b] = 0
+            continue
+        for i in range(M):
+            remap[i] = -1
+        head = 0
+        tail = 0
+        queue[tail] = start
+        tail += 1
+        remap[start] = 0
+        while head < tail:
+            old = queue[head]
+            head += 1
+            for a in range(A):
+                ch = children_index[b, old, a]
+                if ch >= 0:
+                    remap[ch] = tail
+                    queue[tail] = ch
+                    tail += 1
+        o_count[b] = tail
+        for j in range(tail):
+            old = queue[j]
+            o_source_flat[b, j] = b * M + old
+            o_parents[b, j] = remap[parents[b, old]] if j > 0 else -1
+            o_action_from_parent[b, j] = action_from_parent[b, old] if j > 0 else -1
+            o_node_visits[b, j] = node_visits[b, old]
+            o_node_values[b, j] = node_values[b, old]
+            o_raw_values[b, j] = raw_values[b, old]
+            for a in range(A):
+                ch = children_index[b, old, a]
+                o_children_index[b, j, a] = remap[ch] if ch >= 0 else -1
+                o_children_visits[b, j, a] = children_visits[b, old, a]
+                o_children_rewards[b, j, a] = children_rewards[b, old, a]
+                o_children_discounts[b, j, a] = children_discounts[b, old, a]
+                o_children_values[b, j, a] = children_values[b, old, a]
+                o_prior_logits[b, j, a] = prior_logits[b, old, a]
+                o_prior[b, j, a] = prior[b, old, a]

@@ -1,0 +1,560 @@
+"""Batched MuZero MCTS and Gumbel MuZero over a recurrent (learned or exact) model.
+
+A search sees only a recurrent function in MuZero's sense and the root's model output::
+
+    recurrent(state, action [B]) -> (reward [B], discount [B], prior_logits [B, A], value [B], next_state)
+
+``state`` is a tensor or a structure of tensors with the batch ``B`` leading. ``discount`` is the
+model's discount on the edge (0 after a terminal state). In a two-player zero-sum game every value is
+from the point of view of the player to move at that state; say so either by returning
+``discount = -gamma`` (as mctx) or with ``zero_sum=True``, which negates the discount the model gives.
+
+The search loops over simulations only; each simulation is one batched call of ``recurrent`` and one
+call of a compiled (numba) walk over all ``B`` trees (``_kernels.step``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch.utils import _pytree as pytree
+
+from recede.planners.mcts import _kernels
+from recede.planners.mcts._tree import _EDGE_FIELDS, _NODE_FIELDS, Tree, empty_arrays
+
+__all__ = ["SearchResult", "MuZeroSearch", "GumbelMuZeroSearch", "Recurrent"]
+
+Recurrent = Callable[[Any, torch.Tensor], tuple]
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """The outcome of one search over ``B`` roots.
+
+    Attributes:
+        action: ``[B]`` int64, the action to execute.
+        action_weights: ``[B, A]`` the policy target: visit frequencies (MuZero) or the improved
+            policy ``softmax(logits + completed Q)`` (Gumbel MuZero). Zero on invalid actions.
+        root_value: ``[B]`` the root's value after the search (the mean of everything backed up).
+        qvalues: ``[B, A]`` the root's Q-values ``r + d * V(child)``; 0 where a child was not visited.
+        visit_counts: ``[B, A]`` int64, the root's visit counts (those of a reused subtree included).
+        tree: the whole search tree; ``tree.subtree(action)`` warm-starts the next step.
+        simulations: simulations run in this search.
+    """
+
+    action: torch.Tensor
+    action_weights: torch.Tensor
+    root_value: torch.Tensor
+    qvalues: torch.Tensor
+    visit_counts: torch.Tensor
+    tree: Tree
+    simulations: int
+
+
+def _check_int(name: str, value: Any, low: int) -> int:
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
+        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    return int(value)
+
+
+def _check_float(name: str, value: Any, *, low: float | None = None, high: float | None = None,
+                 low_open: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if low is not None and (v < low or (low_open and v == low)):
+        raise ValueError(f"{name} must be {'>' if low_open else '>='} {low}, got {value!r}")
+    if high is not None and v > high:
+        raise ValueError(f"{name} must be <= {high}, got {value!r}")
+    return v
+
+
+class _Search:
+    """What both searches share: settings, seeding, root preparation and the simulation loop."""
+
+    _mode: int
+
+    def __init__(self, *, num_simulations: int, max_depth: int | None, zero_sum: bool,
+                 seed: int | None) -> None:
+        self.num_simulations = _check_int("num_simulations", num_simulations, 1)
+        self.max_depth = None if max_depth is None else _check_int("max_depth", max_depth, 1)
+        if not isinstance(zero_sum, bool):
+            raise ValueError(f"zero_sum must be a bool, got {zero_sum!r}")
+        self.zero_sum = zero_sum
+        if seed is not None and not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed must be an int or None, got {seed!r}")
+        self.seed = seed
+        self._generator: torch.Generator | None = None
+        # resolved once: the hot loop reads these
+        self._qnorm = _kernels.QNORM_TREE
+        self._c1 = self._c2 = 1.0
+        self._value_scale, self._maxvisit_init, self._rescale, self._mixed = 0.1, 50.0, True, True
+
+    # ------------------------------------------------------------------ randomness
+    @property
+    def generator(self) -> torch.Generator:
+        """The search's CPU generator (seeded from ``seed`` on first use): same seed, same searches."""
+        if self._generator is None:
+            g = torch.Generator()
+            if self.seed is None:
+                g.seed()
+            else:
+                g.manual_seed(int(self.seed))
+            self._generator = g
+        return self._generator
+
+    def shift(self, result: SearchResult, action: torch.Tensor | None = None) -> Tree:
+        """The warm start of the next step: the subtree under ``action`` (default: ``result.action``)."""
+        return result.tree.subtree(result.action if action is None else action)
+
+    # ------------------------------------------------------------------ hooks
+    def _root_policy(self, logits: torch.Tensor, invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Search-time root ``(log-probabilities, probabilities)`` from the clean masked log-softmax."""
+        raise NotImplementedError
+
+    def _finish(self, arrays: dict, root_logits: np.ndarray, gumbel: np.ndarray, new_visits: np.ndarray,
+                invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ the search
+    def search(
+        self,
+        recurrent: Recurrent,
+        prior_logits: torch.Tensor | None = None,
+        value: torch.Tensor | None = None,
+        state: Any = None,
+        *,
+        invalid_actions: torch.Tensor | None = None,
+        tree: Tree | None = None,
+    ) -> SearchResult:
+        """Run ``num_simulations`` simulations from ``B`` roots and choose an action for each.
+
+        Args:
+            recurrent: ``recurrent(state, action [B]) -> (reward [B], discount [B], prior_logits [B, A],
+                value [B], next_state)``, called once per simulation for all ``B`` roots.
+            prior_logits: ``[B, A]`` the model's policy logits at the roots.
+            value: ``[B]`` the model's value of the roots.
+            state: the roots' latent states (a tensor or structure of tensors, leaves ``[B, ...]``).
+            invalid_actions: ``[B, A]`` bool, True where an action is illegal at the root (per row).
+            tree: a warm start, ``previous_result.tree.subtree(action)``. Its statistics are kept. If
+                ``prior_logits``, ``value`` and ``state`` are given too, they replace the subtree
+                root's model output (e.g. the encoding of the real observation); if they are left
+                out, the subtree's own (imagined) root is searched, and every row needs one.
+
+        Returns:
+            A :class:`SearchResult`.
+        """
+        given = [x is not None for x in (prior_logits, value, state)]
+        if any(given) and not all(given):
+            raise ValueError("prior_logits, value and state must be given together (or all left out with tree)")
+        if not any(given) and tree is None:
+            raise ValueError("search needs the root's prior_logits, value and state (or a tree to continue)")
+        if tree is not None and not isinstance(tree, Tree):
+            raise TypeError(f"tree must be a recede Tree (result.tree.subtree(action)), got {type(tree).__name__}")
+
+        if all(given):
+            if not isinstance(prior_logits, torch.Tensor) or prior_logits.dim() != 2:
+                raise ValueError(f"prior_logits must be a tensor of shape [B, A], got "
+                                 f"{getattr(prior_logits, 'shape', type(prior_logits).__name__)}")
+            B, A = int(prior_logits.shape[0]), int(prior_logits.shape[1])
+            if not isinstance(value, torch.Tensor) or tuple(value.shape) != (B,):
+                raise ValueError(f"value must be a tensor of shape [B] = [{B}], got "
+                                 f"{getattr(value, 'shape', type(value).__name__)}")
+            leaves = pytree.tree_leaves(state)
+            if not leaves or not all(isinstance(x, torch.Tensor) for x in leaves):
+                raise TypeError("state must be a tensor or a structure of tensors")
+            for x in leaves:
+                if x.dim() < 1 or x.shape[0] != B:
+                    raise ValueError(f"every leaf of state must have the batch B = {B} leading, got {tuple(x.shape)}")
+            device = leaves[0].device
+        else:
+            B, A = tree.batch_size, tree.num_actions
+            device = pytree.tree_leaves(tree.embeddings)[0].device
+        if tree is not None and (tree.batch_size != B or tree.num_actions != A):
+            raise ValueError(f"tree has B = {tree.batch_size}, A = {tree.num_actions}, but the root has "
+                             f"B = {B}, A = {A}")
+        if A < 1:
+            raise ValueError("prior_logits must have at least one action (A >= 1)")
+
+        if invalid_actions is None:
+            invalid = torch.zeros(B, A, dtype=torch.bool)
+        else:
+            if not isinstance(invalid_actions, torch.Tensor) or tuple(invalid_actions.shape) != (B, A):
+                raise ValueError(f"invalid_actions must be a bool tensor of shape [B, A] = [{B}, {A}], got "
+                                 f"{getattr(invalid_actions, 'shape', type(invalid_actions).__name__)}")
+            invalid = invalid_actions.detach().cpu().to(torch.bool)
+            if invalid.all(dim=1).any():
+                rows = torch.nonzero(invalid.all(dim=1)).flatten().tolist()
+                raise ValueError(f"invalid_actions marks every action invalid in rows {rows}")
+
+        S = self.num_simulations
+        reused = 0 if tree is None else int(tree.node_count.max())
+        M = max(reused, 1) + S
+        arrays = empty_arrays(B, M, A)
+        node_count = np.ones(B, dtype=np.int32)
+        minmax = np.empty((B, 2), dtype=np.float64)
+        minmax[:, 0], minmax[:, 1] = np.inf, -np.inf
+        if tree is not None:
+            m_old = tree.num_nodes
+            for f in _NODE_FIELDS + _EDGE_FIELDS:
+                arrays[f][:, :m_old] = getattr(tree, f).numpy()
+            node_count[:] = tree.node_count.numpy()
+            empty_rows = node_count == 0
+            if empty_rows.any() and not all(given):
+                raise ValueError(f"tree rows {np.nonzero(empty_rows)[0].tolist()} have no subtree (their child "
+                                 "was never expanded): pass prior_logits, value and state for a fresh root")
+            node_count[empty_rows] = 1
+            # clear what an empty row may hold
+            for f in _NODE_FIELDS + _EDGE_FIELDS:
+                if empty_rows.any():
+                    fresh = empty_arrays(1, M, A)[f][0]
+                    arrays[f][empty_rows] = fresh
+
+        with torch.no_grad():
+            # ---------------------------------------------------------- the root
+            if all(given):
+                clean = prior_logits.detach().to("cpu", torch.float32)
+                clean = torch.log_softmax(torch.nan_to_num(clean, nan=0.0, posinf=0.0), dim=-1)
+                v0 = value.detach().to("cpu", torch.float32).numpy()
+                if not np.isfinite(v0).all():
+                    raise ValueError("value must be finite at every root")
+                fresh_rows = np.ones(B, dtype=bool) if tree is None else (tree.node_count.numpy() == 0)
+                arrays["prior_logits"][:, 0] = clean.numpy()
+                arrays["prior"][:, 0] = clean.exp().numpy()
+                arrays["raw_values"][:, 0] = v0
+                arrays["node_visits"][fresh_rows, 0] = 1
+                # a kept root's value: the mean of its new raw value and every return backed up into it
+                cv = arrays["children_visits"][:, 0].astype(np.float64)
+                q = arrays["children_rewards"][:, 0] + arrays["children_discounts"][:, 0] * arrays["children_values"][:, 0]
+                n_children = cv.sum(axis=1)
+                arrays["node_values"][:, 0] = (v0 + (cv * q).sum(axis=1)) / (1.0 + n_children)
+                arrays["node_visits"][:, 0] = np.maximum(arrays["node_visits"][:, 0], 1 + n_children).astype(np.int32)
+            clean_t = torch.from_numpy(arrays["prior_logits"][:, 0].copy())
+            masked = torch.log_softmax(clean_t.masked_fill(invalid, -math.inf), dim=-1)
+            root_logits_t, root_prior_t = self._root_policy(masked, invalid)
+            root_logits = root_logits_t.to(torch.float32).numpy().copy()
+            root_prior = root_prior_t.to(torch.float32).numpy().copy()
+            gumbel = self._root_gumbel(B, A)
+            considered = np.minimum((~invalid).sum(dim=1).numpy(), self._max_considered()).astype(np.int64)
+            table = self._table()
+            new_visits = np.zeros((B, A), dtype=np.int32)
+            if self._qnorm == _kernels.QNORM_TREE and tree is not None:
+                _kernels.recompute_minmax(node_count, arrays["children_visits"], arrays["children_rewards"],
+                                          arrays["children_discounts"], arrays["children_values"], minmax)
+
+            # ---------------------------------------------------------- embeddings [B * M, ...]
+            if all(given):
+                root_leaves, spec = pytree.tree_flatten(state)
+            else:
+                root_leaves, spec = pytree.tree_flatten(tree.embeddings)
+            rows0 = torch.arange(B, device=device) * M
+            buffers = []
+            for i, leaf in enumerate(root_leaves):
+                tail = tuple(leaf.shape[1:]) if all(given) else tuple(leaf.shape[2:])
+                buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
+                if tree is not None:
+                    old = pytree.tree_leaves(tree.embeddings)[i]
+                    if tuple(old.shape[2:]) != tail:
+                        raise ValueError(f"tree embeddings have shape {tuple(old.shape[2:])} per node, but state "
+                                         f"has {tail}")
+                    buf.view((B, M) + tail)[:, : old.shape[1]] = old.to(device)
+                if all(given):
+                    buf.index_copy_(0, rows0, leaf.detach().to(device))
+                buffers.append(buf)
+            single = isinstance(state if all(given) else tree.embeddings, torch.Tensor)
+
+            # ---------------------------------------------------------- simulations
+            leaf_parent = np.zeros(B, dtype=np.int32)
+            leaf_action = np.zeros(B, dtype=np.int32)
+            leaf_node = np.zeros(B, dtype=np.int32)
+            parent_flat = np.zeros(B, dtype=np.int64)
+            leaf_flat = np.zeros(B, dtype=np.int64)
+            actions = np.zeros((S, B), dtype=np.int64)  # one row per simulation: what recurrent saw stays
+            actions_t = torch.from_numpy(actions)
+            parent_flat_t = torch.from_numpy(parent_flat)
+            leaf_flat_t = torch.from_numpy(leaf_flat)
+            on_cpu = device.type == "cpu"
+            tmp = np.zeros(A, dtype=np.float64)
+            nonfinite = np.zeros(1, dtype=np.int64)
+            dummy_f = np.zeros(B, dtype=np.float32)
+            dummy_l = np.zeros((B, A), dtype=np.float32)
+            max_depth = M + 1 if self.max_depth is None else self.max_depth
+            sign = -1.0 if self.zero_sum else 1.0
+            mode, qnorm, c1, c2 = self._mode, self._qnorm, self._c1, self._c2
+            vs, mv, rescale, mixed = self._value_scale, self._maxvisit_init, self._rescale, self._mixed
+            tree_args = (arrays["parents"], arrays["action_from_parent"], arrays["node_visits"],
+                         arrays["node_values"], arrays["raw_values"], arrays["children_index"],
+                         arrays["children_visits"], arrays["children_rewards"], arrays["children_discounts"],
+                         arrays["children_values"], arrays["prior_logits"], arrays["prior"], node_count, minmax,
+                         root_logits, root_prior, gumbel, new_visits, considered, table)
+            step = _kernels.step
+            step(*tree_args, False, dummy_f, dummy_f, dummy_l, dummy_f,
+                 leaf_parent, leaf_action, leaf_node, parent_flat, actions[0], leaf_flat,
+                 True, 0, mode, qnorm, c1, c2, vs, mv, rescale, mixed, sign, max_depth, tmp, nonfinite)
+            for k in range(S):
+                if on_cpu:
+                    p_idx, l_idx, act = parent_flat_t, leaf_flat_t, actions_t[k]
+                else:
+                    p_idx, l_idx = parent_flat_t.to(device), leaf_flat_t.to(device)
+                    act = actions_t[k].to(device)
+                if single:
+                    st = buffers[0].index_select(0, p_idx)
+                else:
+                    st = pytree.tree_unflatten([b.index_select(0, p_idx) for b in buffers], spec)
+                out = recurrent(st, act)
+                if k == 0:
+                    self._check_output(out, B, A, spec, buffers)
+                reward, discount, logits, val, nxt = out
+                if single:
+                    buffers[0].index_copy_(0, l_idx, nxt)
+                else:
+                    for b, x in zip(buffers, pytree.tree_leaves(nxt)):
+                        b.index_copy_(0, l_idx, x)
+                if on_cpu:
+                    r_np, d_np = reward.float().numpy(), discount.float().numpy()
+                    lg_np, v_np = logits.float().numpy(), val.float().numpy()
+                else:
+                    r_np, d_np = reward.float().cpu().numpy(), discount.float().cpu().numpy()
+                    lg_np, v_np = logits.float().cpu().numpy(), val.float().cpu().numpy()
+                nxt_k = k + 1
+                step(*tree_args, True, r_np, d_np, lg_np, v_np,
+                     leaf_parent, leaf_action, leaf_node, parent_flat, actions[min(nxt_k, S - 1)], leaf_flat,
+                     nxt_k < S, nxt_k, mode, qnorm, c1, c2, vs, mv, rescale, mixed, sign, max_depth, tmp,
+                     nonfinite)
+            if nonfinite[0]:
+                raise ValueError(f"recurrent returned a non-finite reward, discount or value (or NaN logits) at "
+                                 f"{int(nonfinite[0])} of {B * S} leaves")
+
+            action, weights = self._finish(arrays, root_logits, gumbel, new_visits, invalid)
+            qvalues = np.empty((B, A), dtype=np.float32)
+            completed = np.empty((B, A), dtype=np.float32)
+            _kernels.root_summary(arrays["children_visits"], arrays["children_rewards"],
+                                  arrays["children_discounts"], arrays["children_values"],
+                                  arrays["prior_logits"], root_logits, arrays["raw_values"],
+                                  arrays["node_values"], vs, mv, rescale, mixed, qvalues, completed)
+            embeddings = pytree.tree_unflatten(
+                [b.view((B, M) + tuple(b.shape[1:])) for b in buffers], spec)
+            result_tree = Tree(node_count=torch.from_numpy(node_count), embeddings=embeddings,
+                               **{f: torch.from_numpy(arrays[f]) for f in _NODE_FIELDS + _EDGE_FIELDS})
+            return SearchResult(
+                action=action,
+                action_weights=weights,
+                root_value=torch.from_numpy(arrays["node_values"][:, 0].copy()),
+                qvalues=torch.from_numpy(qvalues),
+                visit_counts=torch.from_numpy(arrays["children_visits"][:, 0].astype(np.int64)),
+                tree=result_tree,
+                simulations=S,
+            )
+
+    __call__ = search
+
+    # ------------------------------------------------------------------ helpers
+    def _root_gumbel(self, B: int, A: int) -> np.ndarray:
+        return np.zeros((B, A), dtype=np.float32)
+
+    def _max_considered(self) -> int:
+        return 1
+
+    def _table(self) -> np.ndarray:
+        return np.zeros((2, 1), dtype=np.int32)
+
+    @staticmethod
+    def _check_output(out: Any, B: int, A: int, spec: Any, buffers: list[torch.Tensor]) -> None:
+        if not isinstance(out, (tuple, list)) or len(out) != 5:
+            raise ValueError("recurrent must return (reward [B], discount [B], prior_logits [B, A], value [B], "
+                             f"next_state), got {type(out).__name__}"
+                             + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else ""))
+        reward, discount, logits, val, nxt = out
+        for name, x, shape in (("reward", reward, (B,)), ("discount", discount, (B,)),
+                               ("prior_logits", logits, (B, A)), ("value", val, (B,))):
+            if not isinstance(x, torch.Tensor) or tuple(x.shape) != shape:
+                raise ValueError(f"recurrent's {name} must be a tensor of shape {list(shape)}, got "
+                                 f"{getattr(x, 'shape', type(x).__name__)}")
+            if not x.dtype.is_floating_point:
+                raise ValueError(f"recurrent's {name} must be a floating-point tensor, got {x.dtype}")
+        leaves, nspec = pytree.tree_flatten(nxt)
+        if nspec != spec or len(leaves) != len(buffers):
+            raise ValueError("recurrent's next_state must have the structure of the root state")
+        for x, b in zip(leaves, buffers):
+            if tuple(x.shape) != (B,) + tuple(b.shape[1:]):
+                raise ValueError(f"recurrent's next_state leaf must have shape {[B] + list(b.shape[1:])}, "
+                                 f"got {tuple(x.shape)}")
+
+
+class MuZeroSearch(_Search):
+    """MuZero's MCTS (Schrittwieser et al. 2020), batched over ``B`` roots.
+
+    Selection maximises pUCT::
+
+        Q̄(s, a) + P(s, a) · sqrt(N(s)) / (1 + N(s, a)) · (c1 + log((N(s) + c2 + 1) / c2))
+
+    where ``N(s)`` counts the node's expansion and every simulation through it (as mctx), and ``Q̄``
+    is the Q-value normalised to [0, 1] by the lowest and highest Q seen in the whole tree (MuZero's
+    min-max statistics, ``q_normalization="tree"``) or by the node's value and its children's Q
+    (mctx's default, ``"siblings"``); an unvisited child scores ``Q̄ = 0``. Dirichlet noise is mixed
+    into the root's prior over its valid actions. Ties go to the lower action index.
+
+    Args:
+        num_simulations: simulations per search (model calls, each for all ``B`` roots).
+        pb_c_init: ``c1``.
+        pb_c_base: ``c2``.
+        dirichlet_alpha: concentration of the root noise.
+        dirichlet_fraction: weight of the noise in the root prior (0: none, for evaluation).
+        temperature: the action is sampled ∝ ``visits^(1 / temperature)``; 0 takes the most visited
+            (ties to the lower index).
+        q_normalization: ``"tree"`` (MuZero) or ``"siblings"`` (mctx).
+        zero_sum: two players alternate; negate the model's discount so that values flip sign per ply.
+        max_depth: the deepest a simulation walks (None: no limit beyond the tree).
+        seed: seeds the search's ``torch.Generator`` (noise and sampling): same seed, same searches.
+    """
+
+    _mode = _kernels.MODE_PUCT
+
+    def __init__(
+        self,
+        *,
+        num_simulations: int,
+        pb_c_init: float = 1.25,
+        pb_c_base: float = 19652.0,
+        dirichlet_alpha: float = 0.3,
+        dirichlet_fraction: float = 0.25,
+        temperature: float = 1.0,
+        q_normalization: str = "tree",
+        zero_sum: bool = False,
+        max_depth: int | None = None,
+        seed: int | None = 0,
+    ) -> None:
+        super().__init__(num_simulations=num_simulations, max_depth=max_depth, zero_sum=zero_sum, seed=seed)
+        self.pb_c_init = _check_float("pb_c_init", pb_c_init, low=0.0)
+        self.pb_c_base = _check_float("pb_c_base", pb_c_base, low=0.0, low_open=True)
+        self.dirichlet_alpha = _check_float("dirichlet_alpha", dirichlet_alpha, low=0.0, low_open=True)
+        self.dirichlet_fraction = _check_float("dirichlet_fraction", dirichlet_fraction, low=0.0, high=1.0)
+        self.temperature = _check_float("temperature", temperature, low=0.0)
+        choices = {"tree": _kernels.QNORM_TREE, "siblings": _kernels.QNORM_SIBLINGS}
+        if q_normalization not in choices:
+            raise ValueError(f"q_normalization must be one of {sorted(choices)}, got {q_normalization!r}")
+        self.q_normalization = q_normalization
+        self._qnorm = choices[q_normalization]
+        self._c1, self._c2 = self.pb_c_init, self.pb_c_base
+
+    def _root_policy(self, logits: torch.Tensor, invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        probs = logits.exp()
+        if self.dirichlet_fraction > 0:
+            alpha = torch.full(probs.shape, self.dirichlet_alpha, dtype=torch.float64)
+            g = torch._standard_gamma(alpha, generator=self.generator).masked_fill(invalid, 0.0)
+            g_sum = g.sum(dim=1, keepdim=True)
+            # a row whose draws all underflowed gets uniform noise over its valid actions
+            uniform = (~invalid).double() / (~invalid).double().sum(dim=1, keepdim=True)
+            noise = torch.where(g_sum > 0, g / g_sum.clamp_min(1e-300), uniform)
+            probs = ((1 - self.dirichlet_fraction) * probs.double() + self.dirichlet_fraction * noise).float()
+            probs = probs.masked_fill(invalid, 0.0)
+        return torch.log(probs), probs
+
+    def _finish(self, arrays, root_logits, gumbel, new_visits, invalid):
+        visits = torch.from_numpy(arrays["children_visits"][:, 0].astype(np.float64))
+        weights = visits / visits.sum(dim=1, keepdim=True)
+        if self.temperature == 0:
+            action = visits.masked_fill(invalid, -1.0).argmax(dim=1)
+        else:
+            logits = torch.log(weights) / self.temperature
+            logits = logits - logits.max(dim=1, keepdim=True).values
+            action = torch.multinomial(logits.exp(), 1, generator=self.generator).squeeze(1)
+        return action.to(torch.int64), weights.to(torch.float32)
+
+
+class GumbelMuZeroSearch(_Search):
+    """Gumbel MuZero (Danihelka et al. 2022, "Policy improvement by planning with Gumbel"), batched.
+
+    At the root, Gumbel-top-k picks ``min(max_considered_actions, valid actions)`` candidates and
+    sequential halving spreads the simulations over them, keeping the half with the highest
+    ``g + logits + σ(q̂)`` after each phase; below the root, the deterministic selection
+    ``argmax(π'(a) - N(s, a) / (1 + N(s)))`` with ``π' = softmax(logits + σ(q̂))``. ``q̂`` is the
+    completed Q (unvisited actions take the mixed value estimate) and ``σ(q̂) = (maxvisit_init +
+    max_b N(s, b)) · value_scale · q̂`` after rescaling ``q̂`` to [0, 1] among the node's actions.
+    The action is the best of the most-visited candidates; the training target is the improved policy
+    ``softmax(logits + σ(q̂))`` at the root. It works from 2 simulations on.
+
+    With a warm start (``tree=``), sequential halving counts only this search's visits; the Q-values
+    use everything the subtree holds.
+
+    Args:
+        num_simulations: simulations per search.
+        max_considered_actions: ``k`` of Gumbel-top-k.
+        gumbel_scale: scale of the root's Gumbel noise (0: deterministic, e.g. for evaluation).
+        value_scale, maxvisit_init: the σ transform's constants.
+        rescale_values: rescale the completed Q to [0, 1] among a node's actions before σ.
+        use_mixed_value: complete unvisited Q with the mixed value (else with the node's value).
+        zero_sum: two players alternate; negate the model's discount so that values flip sign per ply.
+        max_depth: the deepest a simulation walks (None: no limit beyond the tree).
+        seed: seeds the search's ``torch.Generator``: same seed, same searches.
+    """
+
+    _mode = _kernels.MODE_GUMBEL
+
+    def __init__(
+        self,
+        *,
+        num_simulations: int,
+        max_considered_actions: int = 16,
+        gumbel_scale: float = 1.0,
+        value_scale: float = 0.1,
+        maxvisit_init: float = 50.0,
+        rescale_values: bool = True,
+        use_mixed_value: bool = True,
+        zero_sum: bool = False,
+        max_depth: int | None = None,
+        seed: int | None = 0,
+    ) -> None:
+        super().__init__(num_simulations=num_simulations, max_depth=max_depth, zero_sum=zero_sum, seed=seed)
+        self.max_considered_actions = _check_int("max_considered_actions", max_considered_actions, 1)
+        self.gumbel_scale = _check_float("gumbel_scale", gumbel_scale, low=0.0)
+        self.value_scale = _check_float("value_scale", value_scale, low=0.0)
+        self.maxvisit_init = _check_float("maxvisit_init", maxvisit_init, low=0.0)
+        for name, v in (("rescale_values", rescale_values), ("use_mixed_value", use_mixed_value)):
+            if not isinstance(v, bool):
+                raise ValueError(f"{name} must be a bool, got {v!r}")
+        self.rescale_values, self.use_mixed_value = rescale_values, use_mixed_value
+        self._value_scale, self._maxvisit_init = self.value_scale, self.maxvisit_init
+        self._rescale, self._mixed = rescale_values, use_mixed_value
+        self._qnorm = _kernels.QNORM_SIBLINGS  # no tree-wide statistics to keep
+        self._table_cache = _kernels.considered_visits_table(self.max_considered_actions, self.num_simulations)
+
+    def _root_policy(self, logits: torch.Tensor, invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return logits, logits.exp()
+
+    def _root_gumbel(self, B: int, A: int) -> np.ndarray:
+        if self.gumbel_scale == 0:
+            return np.zeros((B, A), dtype=np.float32)
+        e = torch.empty(B, A, dtype=torch.float64).exponential_(generator=self.generator)
+        return (-self.gumbel_scale * torch.log(e)).to(torch.float32).numpy()
+
+    def _max_considered(self) -> int:
+        return self.max_considered_actions
+
+    def _table(self) -> np.ndarray:
+        return self._table_cache
+
+    def _finish(self, arrays, root_logits, gumbel, new_visits, invalid):
+        B, A = root_logits.shape
+        qvalues = np.empty((B, A), dtype=np.float32)
+        completed = np.empty((B, A), dtype=np.float32)
+        _kernels.root_summary(arrays["children_visits"], arrays["children_rewards"],
+                              arrays["children_discounts"], arrays["children_values"], arrays["prior_logits"],
+                              root_logits, arrays["raw_values"], arrays["node_values"], self.value_scale,
+                              self.maxvisit_init, self.rescale_values, self.use_mixed_value, qvalues, completed)
+        logits = torch.from_numpy(root_logits).double()
+        cq = torch.from_numpy(completed).double()
+        nv = torch.from_numpy(new_visits)
+        most = nv.masked_fill(invalid, -1).max(dim=1, keepdim=True).values
+        score = torch.clamp(torch.from_numpy(gumbel).double() + logits + cq, min=-1e9)
+        score = score.masked_fill((nv != most) | invalid, -math.inf)
+        action = score.argmax(dim=1)
+        weights = torch.softmax((logits + cq).masked_fill(invalid, -math.inf), dim=1)
+        return action.to(torch.int64), weights.to(torch.float32)

@@ -1,0 +1,75 @@
+"""Shared problems and planner factories for the objective, planner and MPC tests."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import pytest
+import torch
+
+import recede
+from recede.models.oracles import LinearQuadratic, PendulumModel
+
+PLANNERS = ["rs", "cem", "icem", "mppi", "grad", "refined"]
+SAMPLERS = ["rs", "cem", "icem", "mppi"]
+
+
+def make_planner(
+    name: str,
+    *,
+    horizon: int,
+    action_low: float | Sequence[float] = -1.0,
+    action_high: float | Sequence[float] = 1.0,
+    action_dim: int | None = None,
+    samples: int = 32,
+    iterations: int = 3,
+    seed: int | None = 0,
+    **extra,
+):
+    """A small planner of each kind with settings spelled alike (``extra`` goes to the constructor)."""
+    kw = dict(horizon=horizon, action_low=action_low, action_high=action_high, action_dim=action_dim, seed=seed)
+    elites = max(2, samples // 8)
+    if name == "rs":
+        return recede.RandomShooting(samples=samples, iterations=iterations, **kw, **extra)
+    if name == "cem":
+        return recede.CEM(samples=samples, iterations=iterations, elites=elites, **kw, **extra)
+    if name == "icem":
+        return recede.ICEM(samples=samples, iterations=iterations, elites=elites, **kw, **extra)
+    if name == "mppi":
+        return recede.MPPI(samples=samples, iterations=iterations, **kw, **extra)
+    if name == "grad":
+        return recede.GradientPlanner(samples=max(2, samples // 8), iterations=iterations, **kw, **extra)
+    if name == "refined":
+        inner = recede.CEM(samples=samples, iterations=iterations, elites=elites, **kw)
+        return recede.GradientRefined(inner, steps=3, **extra)
+    raise KeyError(name)
+
+
+def plan_once(planner, objective: Callable[[torch.Tensor], torch.Tensor], batch_size: int, **init_kw):
+    """One planning step from a fresh warm start."""
+    return planner.plan(objective, planner.init(batch_size, **init_kw))
+
+
+@pytest.fixture
+def lq() -> LinearQuadratic:
+    """A double integrator with a terminal cost: its optimum is known exactly (Riccati)."""
+    return LinearQuadratic.double_integrator(dt=0.1, q=1.0, r=0.1, qf=10.0)
+
+
+@pytest.fixture
+def lq_starts() -> torch.Tensor:
+    """Three start states ``[B=3, S=2]``."""
+    return torch.tensor([[1.0, 0.0], [-0.5, 1.0], [0.3, -0.8]])
+
+
+@pytest.fixture
+def pendulum() -> PendulumModel:
+    return PendulumModel()
+
+
+def pendulum_starts(b: int, seed: int = 0) -> torch.Tensor:
+    """``b`` random pendulum states ``[b, 2]`` (angle anywhere, moderate speed)."""
+    g = torch.Generator().manual_seed(seed)
+    theta = (torch.rand(b, generator=g) * 2 - 1) * torch.pi
+    speed = (torch.rand(b, generator=g) * 2 - 1) * 2.0
+    return torch.stack([theta, speed], dim=-1)
