@@ -2,7 +2,7 @@
 
 ``E`` members each predict the change of state (and, optionally, the reward) as a diagonal Gaussian.
 Their parameters are stacked (``[E, in, out]`` per layer) and evaluated in one batched matmul
-(``torch.baddbmm``) for all members at once; there is no Python loop over members anywhere.
+(``torch.bmm``) for all members at once; there is no Python loop over members anywhere.
 
 Imagination (``step``) propagates particles through the ``K`` elite members in one of three ways,
 chosen when the model is built:
@@ -217,7 +217,7 @@ class EnsembleModel(WorldModel):
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             if members is not None:
                 w, b = w[members], b[members]
-            h = torch.baddbmm(b, h, w)
+            h = torch.bmm(h, w).add_(b)  # faster than baddbmm on CPU, backward included
             if i < last:
                 h = F.silu(h)
         mean, logvar = h.split(self.out_dim, dim=-1)
@@ -429,7 +429,7 @@ class EnsembleModel(WorldModel):
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
-                total += float(loss) / e
+                total += float(loss.detach()) / e
                 count += 1
                 steps += 1
                 if max_steps is not None and steps >= max_steps:

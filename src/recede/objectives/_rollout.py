@@ -136,11 +136,15 @@ class Objective:
             a = acts[:, :, :, t]
             s_next = model.step(s, a)
             r = model.reward(s, a, s_next)
+            gain = r
             if self._uncertainty is not None:
                 u = self._uncertainty(s, a)
-                r = r - self.uncertainty_penalty * u
+                gain = r - self.uncertainty_penalty * u
                 uncs.append(u)
-            ret = ret + gamma_t * alive * r
+            if self._terminated is not None:
+                # what the model imagines after a termination never reaches the return, not even as NaN
+                gain = torch.where(alive > 0, gain, torch.zeros_like(gain))
+            ret = ret + gamma_t * alive * gain
             if self._terminated is not None:
                 alive = alive * (1.0 - self._terminated(s_next).to(alive.dtype))
             gamma_t *= self.discount
@@ -150,6 +154,8 @@ class Objective:
                 alives.append(alive)
                 states.append(s)
         v = self._value(s) if self._value is not None else ret.new_zeros(())
+        if self._value is not None and self._terminated is not None:
+            v = torch.where(alive > 0, v, torch.zeros_like(v))
         ret = ret + gamma_t * alive * v
         returns = ret.mean(dim=2)
         returns = torch.where(torch.isfinite(returns), returns, torch.full_like(returns, float("-inf")))

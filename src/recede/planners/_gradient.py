@@ -33,8 +33,8 @@ def ascend(objective: Objective, start: torch.Tensor, *, steps: int, lr: float, 
             nonfinite += (~finite).sum(dim=1)
             clean = torch.where(finite, returns, torch.zeros_like(returns))
         best.update(x.detach(), torch.where(finite, returns, torch.full_like(returns, float("-inf"))).detach())
-        if step == steps:
-            break
+        if step == steps or not returns.requires_grad:
+            break  # done, or the return does not depend on the actions (e.g. a constant reward)
         opt.zero_grad(set_to_none=True)
         (-clean.sum()).backward()
         with torch.no_grad():
