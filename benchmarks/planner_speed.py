@@ -207,7 +207,10 @@ def run_closed_loop(only: list[str], *, seeds: int, steps: int, log) -> dict:
         V = pendulum_value.pendulum_value()
         out["value_iteration"] = {k: v for k, v in V.info.items() if k != "history"}
         for label, algo, h, use_v in CLOSED_LOOP_RECEDE:
-            jobs.append((label, f"recede:{algo}", {"horizon": h, "terminal_value": V if use_v else None}))
+            # eager: a closed-loop return does not depend on compile, and a fresh compiled Objective per
+            # (variant, seed) would run into torch.compile's recompile limit
+            jobs.append((label, f"recede:{algo}", {"horizon": h, "terminal_value": V if use_v else None,
+                                                   "compile": False}))
     for label, key, kw in jobs:
         runs = []
         try:
@@ -287,13 +290,13 @@ def markdown(results: dict) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description="Side-by-side planner speed and Pendulum closed loop.")
-    p.add_argument("--quick", action="store_true", help="smoke run: 3 calls, 1 warm-up, 1 seed, 20-step loop")
+    p.add_argument("--quick", action="store_true", help="smoke run: 3 calls, 2 warm-up, 1 seed, 20-step loop")
     p.add_argument("--only", action="append", default=[],
                    help="library (recede, pytorch-mppi, torchrl, mbrl) or lib:planner key; repeatable, "
                         "comma-separated allowed")
     p.add_argument("--workloads", default="A,B,B64", help="comma-separated subset of A,B,B64")
     p.add_argument("--calls", type=int, default=None, help="timed calls per entry (default 25, quick 3)")
-    p.add_argument("--warmup", type=int, default=None, help="warm-up calls per entry (default 3, quick 1)")
+    p.add_argument("--warmup", type=int, default=None, help="warm-up calls per entry (default 3, quick 2)")
     p.add_argument("--seeds", type=int, default=None, help="closed-loop seeds (default 3, quick 1)")
     p.add_argument("--steps", type=int, default=None, help="closed-loop steps (default 200, quick 20)")
     p.add_argument("--no-speed", action="store_true", help="skip the speed part")
@@ -303,7 +306,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     only = [o for x in a.only for o in x.split(",") if o]
     calls = a.calls or (3 if a.quick else 25)
-    warmup = a.warmup or (1 if a.quick else 3)
+    warmup = a.warmup or (2 if a.quick else 3)  # recede's ICEM compiles new shapes on its 2nd call
     seeds = a.seeds or (1 if a.quick else 3)
     steps = a.steps or (20 if a.quick else 200)
     torch.set_num_threads(a.threads)
@@ -332,8 +335,12 @@ def main(argv=None) -> int:
                 log(f"    {key:28s} {e['median_ms']:9.2f} ms  (nonfinite {e['nonfinite_calls']}/{e['calls']})")
     if not a.no_closed_loop:
         cl_only = only if have_recede else (only or ["pytorch-mppi", "torchrl", "mbrl"])
-        log(f"closed loop: {steps} steps, {seeds} seed(s)")
+        # quality, not timing: one thread keeps a busy 2-core machine from stalling OpenMP's spin-waits
+        torch.set_num_threads(1)
+        log(f"closed loop: {steps} steps, {seeds} seed(s), 1 thread")
         results["closed_loop"] = run_closed_loop(cl_only, seeds=seeds, steps=steps, log=log)
+        results["closed_loop"]["threads"] = 1
+        torch.set_num_threads(a.threads)
     results["machine"]["loadavg_at_end"] = os.getloadavg()
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{stem}.json").write_text(json.dumps(results, indent=1, default=str))

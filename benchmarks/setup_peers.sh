@@ -10,12 +10,15 @@
 #    module only needs numpy, torch, omegaconf and hydra (for hydra.utils.instantiate), so mbrl goes in
 #    with --no-deps and hydra-core 1.3.2 / omegaconf 2.3.0; gymnasium stays at recede's >=1.0.
 #  * recede itself is installed editable with --no-deps (its deps are listed here explicitly).
+#  * afterwards `pip check` still lists mbrl's unmet pins (gymnasium 0.26.3, hydra-core 1.0.3, omegaconf<2.1,
+#    jupyter, pytest, sk-video, imageio); none of them is imported by mbrl.planning, which is all we use.
+#  * rerunnable: an existing VENV_DIR is reused and every step is idempotent.
 set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${1:-$REPO/../bench-venv}"
 PY="${PYTHON:-python3}"
 
-"$PY" -m venv "$VENV"
+[ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 PIP="$VENV/bin/pip"
 "$PIP" install --upgrade pip wheel
 "$PIP" install torch==2.13.0
@@ -23,11 +26,11 @@ PIP="$VENV/bin/pip"
 "$PIP" install numpy "gymnasium>=1.0" click rich matplotlib safetensors tensorboard
 # pytorch-mppi (its autotune module needs cma, undeclared; arm_pytorch_utilities is its one real dep)
 "$PIP" install --no-deps pytorch-mppi==0.9.1
-"$PIP" install --no-deps arm-pytorch-utilities pytorch-seed
+"$PIP" install --no-deps arm-pytorch-utilities==0.5.0 pytorch-seed==0.2.0
 "$PIP" install scipy cma
 # torchrl + tensordict 0.15 (their deps minus torch)
-"$PIP" install --no-deps "torchrl==0.15.*" "tensordict==0.15.*"
-"$PIP" install --no-deps hoptorch
+"$PIP" install --no-deps torchrl==0.15.0 tensordict==0.15.7
+"$PIP" install --no-deps hoptorch==0.1.4
 "$PIP" install cloudpickle packaging importlib_metadata orjson "pyvers>=0.2.3,<0.3"
 # mbrl-lib 0.2.0 without its pins; hydra 1.3.2 instead of 1.0.3
 "$PIP" install --no-deps mbrl==0.2.0
@@ -44,7 +47,9 @@ fi
 import torch, pytorch_mppi, torchrl, tensordict, gymnasium
 from torchrl.modules.planners import CEMPlanner, MPPIPlanner
 from mbrl.planning import CEMOptimizer, MPPIOptimizer, TrajectoryOptimizer
+import pytorch_mppi.mppi, mbrl
 print("torch", torch.__version__, "cuda", torch.version.cuda)
+print("mbrl", mbrl.__version__, "pytorch_mppi ok")
 print("torchrl", torchrl.__version__, "tensordict", tensordict.__version__, "gymnasium", gymnasium.__version__)
 assert torch.version.cuda is None, "a CUDA torch got in"
 try:

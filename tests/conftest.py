@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 
 import pytest
 import torch
+from hypothesis import settings
 
 import recede
 from recede.models.oracles import LinearQuadratic, PendulumModel
+
+settings.register_profile("default", max_examples=25)
+settings.register_profile("thorough", max_examples=400)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 PLANNERS = ["rs", "cem", "icem", "mppi", "grad", "refined"]
 SAMPLERS = ["rs", "cem", "icem", "mppi"]

@@ -203,8 +203,10 @@ def test_particles_are_averaged() -> None:
 # ---------------------------------------------------------------------------------------- non-finite
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), float("-inf")])
 def test_nonfinite_return_becomes_minus_inf(bad: float) -> None:
-    model = FunctionModel(step=lambda s, a: s + a,
-                          reward=lambda s, a, s2: torch.where(a[..., 0] > 0.5, torch.full_like(a[..., 0], bad), a[..., 0]))
+    def reward(s, a, s2):
+        return torch.where(a[..., 0] > 0.5, torch.full_like(a[..., 0], bad), a[..., 0])
+
+    model = FunctionModel(step=lambda s, a: s + a, reward=reward)
     acts = torch.tensor([0.1, 0.9, -0.3, 0.2]).reshape(1, 4, 1, 1)
     got = Objective(model, horizon=1, discount=1.0).bind(torch.zeros(1, 1))(acts)
     assert got[0, 1] == float("-inf")
@@ -221,8 +223,12 @@ def test_nonfinite_value_becomes_minus_inf() -> None:
 # ---------------------------------------------------------------------------------------- gradients
 def smooth_model() -> FunctionModel:
     """Nonlinear, with a value, probabilistic termination and uncertainty: every term is differentiable."""
+    def step(s, a):
+        x, v = s[..., 0], s[..., 1]
+        return torch.stack([x + 0.1 * v, v + 0.1 * torch.sin(x) + 0.1 * a[..., 0]], -1)
+
     return FunctionModel(
-        step=lambda s, a: torch.stack([s[..., 0] + 0.1 * s[..., 1], s[..., 1] + 0.1 * torch.sin(s[..., 0]) + 0.1 * a[..., 0]], -1),
+        step=step,
         reward=lambda s, a, s2: -(s2[..., 0] ** 2) - 0.1 * a[..., 0] ** 2 + 0.05 * a[..., 1],
         value=lambda s: -torch.cos(s[..., 0]) * s[..., 1],
         terminated=lambda s: torch.sigmoid(s[..., 0] - 2.0),

@@ -42,6 +42,15 @@ WEIGHTS_FILE = "weights.safetensors"
 STATE_FILE = "state.json"
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp's 0600 would hide files from other users
+
+
 class UnsafeCheckpointError(ValueError):
     """A file that should hold tensors or JSON holds a pickle (or is not the format it claims)."""
 
@@ -74,6 +83,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, fsync: bool = Fa
             if fsync:
                 f.flush()
                 os.fsync(f.fileno())
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -143,6 +153,7 @@ def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], *, f
             if fsync:
                 f.flush()
                 os.fsync(f.fileno())
+        os.chmod(tmp, _FILE_MODE)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -219,6 +230,7 @@ def save_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], s
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    os.chmod(tmp, 0o777 & ~_umask())
     try:
         save_tensors(tmp / WEIGHTS_FILE, tensors)
         atomic_write_json(tmp / STATE_FILE, state)

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import click
 
+from recede.cli._eval import eval_cmd
 from recede.cli._plan import plan
+from recede.cli._train import train
 
 __all__ = ["main", "cli"]
 
@@ -16,6 +18,8 @@ def cli() -> None:
 
 
 cli.add_command(plan)
+cli.add_command(train)
+cli.add_command(eval_cmd)
 
 
 def main() -> None:

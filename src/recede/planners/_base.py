@@ -81,6 +81,8 @@ class ShootingPlanner:
         callback: optional ``callback(iteration, diagnostics)`` called after each iteration.
     """
 
+    _std_name = "init_std"  # what a subclass's constructor calls ``init_std``, for its error messages
+
     def __init__(
         self,
         *,
@@ -100,7 +102,7 @@ class ShootingPlanner:
         self.horizon, self.samples, self.iterations = horizon, samples, iterations
         self.action_low, self.action_high = as_bounds(action_low, action_high, action_dim)
         self.action_dim = self.action_low.numel()
-        std = _sequence("init_std", init_std, self.action_dim)
+        std = _sequence(self._std_name, init_std, self.action_dim)
         self.init_std = (self.action_high - self.action_low) / 4 if std is None else std
         self.seed = seed
         self.callback = callback

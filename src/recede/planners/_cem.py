@@ -63,6 +63,8 @@ class CEM(ShootingPlanner):
         elite_mean_return = None
         for i in range(self.iterations):
             samples = self.clip(mean[:, None] + std[:, None] * self._randn(shape, mean))
+            if i == 0:
+                samples[:, 0] = best.actions  # the shifted plan of the last step stays a candidate
             returns = self._evaluate(objective, samples)
             nonfinite += (returns == float("-inf")).sum(dim=1)
             top, idx = returns.topk(self.elites, dim=1)

@@ -91,8 +91,10 @@ class GradientPlanner(ShootingPlanner):
 class GradientRefined:
     """A hybrid: run ``planner``, then refine its sequence with ``steps`` projected Adam steps.
 
-    The refined sequence replaces the planner's only where it predicts a higher return, and becomes
-    the mean of the planner's next warm start. Same ``init``/``plan``/``shift`` as any planner.
+    The refined sequence replaces the planner's only where its return is higher than that of the
+    planner's sequence (evaluated exactly, as the ascent's first step: a planner's own predicted return
+    may be an estimate, as MPPI's is), and becomes the mean of the planner's next warm start. Same
+    ``init``/``plan``/``shift`` as any planner.
     """
 
     def __init__(self, planner: ShootingPlanner, *, steps: int = 10, lr: float = 0.05) -> None:
@@ -123,7 +125,8 @@ class GradientRefined:
         low, high = self.planner._bounds(first.actions)
         refined, returns, nonfinite = ascend(objective, first.actions[:, None], steps=self.steps, lr=self.lr,
                                              low=low, high=high)
-        better = returns > first.predicted_return
+        # the ascent's best includes its start, the planner's sequence, evaluated exactly: it is never worse
+        better = torch.isfinite(returns)
         actions = torch.where(better[:, None, None], refined, first.actions)
         actions = self.planner._finite_or(actions, first.actions)
         predicted = torch.where(better, returns, first.predicted_return)

@@ -25,16 +25,21 @@ def colored_noise(shape: Sequence[int], beta: float, *, generator: torch.Generat
     f = torch.fft.rfftfreq(h, dtype=torch.float64)
     f[0] = 1.0 / h
     scale = f.pow(-beta / 2.0)
-    w = scale[1:].clone()
-    w[-1] *= (1 + (h % 2)) / 2.0
-    sigma = 2 * torch.sqrt((w**2).sum()) / h
+    # The exact variance of every output sample: the DC term (real, magnitude sqrt(2)) and, for even
+    # ``h``, the Nyquist term (real, unpaired) count 2·s², every other frequency (paired with its
+    # conjugate) 4·s². (The colorednoise package leaves the DC term out, giving a variance of 1.2–1.4.)
+    terms = torch.full_like(scale, 4.0)
+    terms[0] = 2.0
+    if h % 2 == 0 and h > 1:
+        terms[-1] = 2.0
+    sigma = torch.sqrt((terms * scale**2).sum()) / h
     scale = scale.to(device=device, dtype=dtype)
     k = scale.numel()
     real = torch.randn((*lead, k), generator=generator, device=device, dtype=dtype) * scale
     imag = torch.randn((*lead, k), generator=generator, device=device, dtype=dtype) * scale
     imag[..., 0] = 0.0
     real[..., 0] *= math.sqrt(2.0)
-    if h % 2 == 0:
+    if h % 2 == 0 and h > 1:
         imag[..., -1] = 0.0
         real[..., -1] *= math.sqrt(2.0)
     return torch.fft.irfft(torch.complex(real, imag), n=h) / float(sigma)

@@ -41,6 +41,8 @@ class MPPI(ShootingPlanner):
             (the objective's ``propose``); they are drawn once per step and re-evaluated each iteration.
     """
 
+    _std_name = "noise_std"
+
     def __init__(
         self,
         *,

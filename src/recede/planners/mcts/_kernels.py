@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["step", "extract_subtree", "sequence_of_considered_visits", "considered_visits_table",
+__all__ = ["step_for", "extract_subtree", "sequence_of_considered_visits", "considered_visits_table",
            "recompute_minmax", "root_summary", "MODE_PUCT", "MODE_GUMBEL", "QNORM_TREE", "QNORM_SIBLINGS"]
 
 MODE_PUCT = 0
@@ -73,31 +73,28 @@ def considered_visits_table(max_considered: int, num_simulations: int) -> np.nda
 
 
 # --------------------------------------------------------------------------------------- node helpers
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _completed_q(b, n, is_root, children_visits, children_rewards, children_discounts, children_values,
-                 prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                 prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
                  rescale, mixed, out):
     """Gumbel MuZero's completed Q of node ``n`` (mctx's ``qtransform_completed_by_mix_value``)."""
     A = out.shape[0]
     sum_visits = 0
     max_visit = 0
     sum_probs = 0.0
+    weighted = 0.0
     for a in range(A):
         nv = children_visits[b, n, a]
         sum_visits += nv
         if nv > max_visit:
             max_visit = nv
         if nv > 0:
-            lg = root_logits[b, a] if is_root else prior_logits[b, n, a]
-            sum_probs += max(_TINY, math.exp(lg))
+            pr = max(_TINY, np.float64(root_prior[b, a] if is_root else prior[b, n, a]))
+            sum_probs += pr
+            weighted += pr * (children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a])
     if mixed:
-        weighted = 0.0
         if sum_visits > 0:
-            for a in range(A):
-                if children_visits[b, n, a] > 0:
-                    lg = root_logits[b, a] if is_root else prior_logits[b, n, a]
-                    q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
-                    weighted += max(_TINY, math.exp(lg)) * q / sum_probs
+            weighted /= sum_probs
         value = (raw_values[b, n] + sum_visits * weighted) / (sum_visits + 1)
     else:
         value = node_values[b, n]
@@ -123,7 +120,7 @@ def _completed_q(b, n, is_root, children_visits, children_rewards, children_disc
             out[a] = scale * out[a]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _select_puct(b, n, is_root, node_visits, node_values, children_visits, children_rewards,
                  children_discounts, children_values, prior_logits, prior, root_logits, root_prior,
                  minmax, qnorm, c1, c2):
@@ -143,7 +140,7 @@ def _select_puct(b, n, is_root, node_visits, node_values, children_visits, child
                     lo = q
                 if q > hi:
                     hi = q
-    den = max(hi - lo, _EPS)
+    inv_den = 1.0 / max(hi - lo, _EPS)
     best = -np.inf
     best_a = -1
     first_valid = -1
@@ -162,7 +159,7 @@ def _select_puct(b, n, is_root, node_visits, node_values, children_visits, child
         score = p * pb_c / (1.0 + nv)
         if nv > 0:
             q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
-            qs = (q - lo) / den
+            qs = (q - lo) * inv_den
             if qs < 0.0:
                 qs = 0.0
             elif qs > 1.0:
@@ -176,13 +173,13 @@ def _select_puct(b, n, is_root, node_visits, node_values, children_visits, child
     return best_a
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts, children_values,
-                            prior_logits, root_logits, raw_values, node_values, value_scale,
+                            prior_logits, prior, root_prior, raw_values, node_values, value_scale,
                             maxvisit_init, rescale, mixed, tmp):
     A = children_visits.shape[2]
     _completed_q(b, n, False, children_visits, children_rewards, children_discounts, children_values,
-                 prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                 prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
                  rescale, mixed, tmp)
     m = -np.inf
     sum_visits = 0
@@ -216,13 +213,13 @@ def _select_gumbel_interior(b, n, children_visits, children_rewards, children_di
     return best_a
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _select_gumbel_root(b, sim, children_visits, children_rewards, children_discounts, children_values,
-                        prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                        prior, root_prior, root_logits, raw_values, node_values, value_scale, maxvisit_init,
                         rescale, mixed, gumbel, root_new_visits, considered, table, tmp):
     A = children_visits.shape[2]
     _completed_q(b, 0, True, children_visits, children_rewards, children_discounts, children_values,
-                 prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                 prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
                  rescale, mixed, tmp)
     cv = table[considered[b], min(sim, table.shape[1] - 1)]
     best = -np.inf
@@ -246,37 +243,65 @@ def _select_gumbel_root(b, sim, children_visits, children_rewards, children_disc
 
 
 # --------------------------------------------------------------------------------------- one simulation
-@njit(cache=True, nogil=True)
-def step(
-    # the tree
-    parents, action_from_parent, node_visits, node_values, raw_values,
-    children_index, children_visits, children_rewards, children_discounts, children_values,
-    prior_logits, prior, node_count, minmax,
-    # the root's search-time data
-    root_logits, root_prior, gumbel, root_new_visits, considered, table,
-    # the model's answer for the pending leaves (ignored unless pending)
-    pending, in_reward, in_discount, in_logits, in_value,
-    # the leaves: read when pending, then overwritten with the next ones (unless select is False)
-    leaf_parent, leaf_action, leaf_node, out_parent_flat, out_action, out_leaf_flat,
-    # settings
-    select, sim, mode, qnorm, c1, c2, value_scale, maxvisit_init, rescale, mixed, discount_sign,
-    max_depth, tmp, nonfinite,
-):
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+          pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
+          fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, mode, qnorm):
     """Back up the pending leaves (if ``pending``), then pick the next leaf of every root (if ``select``).
 
-    ``sim`` is the index of the simulation about to be selected (counted within this search).
-    ``out_parent_flat[b] = b * M + parent`` and ``out_leaf_flat[b] = b * M + leaf`` index the
-    flattened ``[B * M, ...]`` embedding buffers; ``out_action [B]`` is the action to evaluate.
+    Packed arguments (so that one call from Python unboxes few arrays):
+
+    * ``inode [3, B, M]`` int32: parents, action_from_parent, node_visits;
+      ``fnode [2, B, M]`` float32: node_values, raw_values;
+      ``iedge [2, B, M, A]`` int32: children_index, children_visits;
+      ``fedge [5, B, M, A]`` float32: children rewards, discounts, values, prior_logits, prior;
+    * ``root [3, B, A]`` float32: the search-time root log-prior, prior and Gumbel noise;
+    * ``leaf [5, B]`` int64: parent, action, leaf node, and the flat embedding indices
+      ``b * M + parent`` and ``b * M + leaf``; ``out_action [B]`` receives the actions to evaluate;
+    * ``cfg`` float64: (unused), (unused), c1, c2, value_scale, maxvisit_init, rescale, mixed,
+      discount_sign, max_depth.
+
+    With ``fast_emb`` the embeddings are one float tensor: ``next_state [B, D]`` (the model's answer)
+    is written into ``store [B * M, D]`` at the leaves, and the next parents' rows are gathered into
+    ``state_in [B, D]``; otherwise the driver moves embeddings with torch.
+    ``sim`` is the index, within this search, of the simulation about to be selected.
     ``nonfinite[0]`` counts model answers with a NaN/inf reward, discount or value, or NaN logits.
     """
+    parents = inode[0]
+    action_from_parent = inode[1]
+    node_visits = inode[2]
+    node_values = fnode[0]
+    raw_values = fnode[1]
+    children_index = iedge[0]
+    children_visits = iedge[1]
+    children_rewards = fedge[0]
+    children_discounts = fedge[1]
+    children_values = fedge[2]
+    prior_logits = fedge[3]
+    prior = fedge[4]
+    root_logits = root[0]
+    root_prior = root[1]
+    gumbel = root[2]
+    c1 = cfg[2]
+    c2 = cfg[3]
+    value_scale = cfg[4]
+    maxvisit_init = cfg[5]
+    rescale = cfg[6] != 0.0
+    mixed = cfg[7] != 0.0
+    discount_sign = cfg[8]
+    max_depth = int(cfg[9])
     B = parents.shape[0]
     M = parents.shape[1]
     A = children_index.shape[2]
     if pending:
         for b in range(B):
-            p = leaf_parent[b]
-            a = leaf_action[b]
-            c = leaf_node[b]
+            p = leaf[0, b]
+            a = leaf[1, b]
+            c = leaf[2, b]
+            if fast_emb:
+                dst = leaf[4, b]
+                for j in range(store.shape[1]):
+                    store[dst, j] = next_state[b, j]
             r = np.float64(in_reward[b])
             d = np.float64(in_discount[b]) * discount_sign
             v = np.float64(in_value[b])
@@ -294,9 +319,8 @@ def step(
                 for j in range(A):
                     x = np.float64(in_logits[b, j])
                     if math.isnan(x) or x == np.inf:
-                        x = 0.0
                         bad = True
-                    if x > m:
+                    elif x > m:
                         m = x
                 if m == -np.inf:  # the model masked every action: treat them as equal
                     for j in range(A):
@@ -306,16 +330,19 @@ def step(
                     tot = 0.0
                     for j in range(A):
                         x = np.float64(in_logits[b, j])
-                        if not math.isnan(x) and x != np.inf:
-                            tot += math.exp(x - m)
+                        if math.isnan(x) or x == np.inf:
+                            x = m
+                        e = math.exp(x - m)
+                        tmp[j] = e
+                        tot += e
                     lt = math.log(tot)
+                    inv = 1.0 / tot
                     for j in range(A):
                         x = np.float64(in_logits[b, j])
                         if math.isnan(x) or x == np.inf:
                             x = m
-                        lg = x - m - lt
-                        prior_logits[b, c, j] = lg
-                        prior[b, c, j] = math.exp(lg)
+                        prior_logits[b, c, j] = x - m - lt
+                        prior[b, c, j] = tmp[j] * inv
                 node_values[b, c] = v
                 node_visits[b, c] = 1
             else:
@@ -333,8 +360,8 @@ def step(
             while n != 0:
                 par = parents[b, n]
                 act = action_from_parent[b, n]
-                rr = children_rewards[b, par, act]
-                dd = children_discounts[b, par, act]
+                rr = np.float64(children_rewards[b, par, act])
+                dd = np.float64(children_discounts[b, par, act])
                 g = rr + dd * g
                 cnt = node_visits[b, par]
                 node_values[b, par] = (node_values[b, par] * cnt + g) / (cnt + 1)
@@ -362,12 +389,12 @@ def step(
                                  root_prior, minmax, qnorm, c1, c2)
             elif n == 0:
                 a = _select_gumbel_root(b, sim, children_visits, children_rewards, children_discounts,
-                                        children_values, prior_logits, root_logits, raw_values, node_values,
+                                        children_values, prior, root_prior, root_logits, raw_values, node_values,
                                         value_scale, maxvisit_init, rescale, mixed, gumbel, root_new_visits,
                                         considered, table, tmp)
             else:
                 a = _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts,
-                                            children_values, prior_logits, root_logits, raw_values,
+                                            children_values, prior_logits, prior, root_prior, raw_values,
                                             node_values, value_scale, maxvisit_init, rescale, mixed, tmp)
             c = children_index[b, n, a]
             depth += 1
@@ -377,18 +404,58 @@ def step(
         if c < 0:
             c = node_count[b]
             node_count[b] = c + 1
-        leaf_parent[b] = n
-        leaf_action[b] = a
-        leaf_node[b] = c
-        out_parent_flat[b] = b * M + n
+        leaf[0, b] = n
+        leaf[1, b] = a
+        leaf[2, b] = c
+        leaf[3, b] = b * M + n
+        leaf[4, b] = b * M + c
         out_action[b] = a
-        out_leaf_flat[b] = b * M + c
+        if fast_emb:
+            src = b * M + n
+            for j in range(store.shape[1]):
+                state_in[b, j] = store[src, j]
+
+
+# One compiled walk per (mode, normalisation): the choice is a constant inside each, so the loop over
+# roots carries no branch on it (a runtime flag here made the walk ~5x slower).
+@njit(cache=True, nogil=True, error_model="numpy")
+def step_puct_tree(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+                   pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
+                   fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite):
+    _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+          pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
+          fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, MODE_PUCT, QNORM_TREE)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def step_puct_siblings(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered,
+                       table, pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
+                       fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite):
+    _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+          pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
+          fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, MODE_PUCT, QNORM_SIBLINGS)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def step_gumbel(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+                pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
+                fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite):
+    _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+          pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
+          fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, MODE_GUMBEL, QNORM_SIBLINGS)
+
+
+def step_for(mode: int, qnorm: int):
+    """The compiled walk for a search mode and Q normalisation."""
+    if mode == MODE_GUMBEL:
+        return step_gumbel
+    return step_puct_tree if qnorm == QNORM_TREE else step_puct_siblings
 
 
 # --------------------------------------------------------------------------------------- after a search
-@njit(cache=True, nogil=True)
-def root_summary(children_visits, children_rewards, children_discounts, children_values, prior_logits,
-                 root_logits, raw_values, node_values, value_scale, maxvisit_init, rescale, mixed,
+@njit(cache=True, nogil=True, error_model="numpy")
+def root_summary(children_visits, children_rewards, children_discounts, children_values, prior,
+                 root_prior, raw_values, node_values, value_scale, maxvisit_init, rescale, mixed,
                  qvalues, completed):
     """Root Q-values ``[B, A]`` (0 where unvisited) and Gumbel's completed Q ``[B, A]``."""
     B = children_visits.shape[0]
@@ -401,13 +468,13 @@ def root_summary(children_visits, children_rewards, children_discounts, children
             else:
                 qvalues[b, a] = 0.0
         _completed_q(b, 0, True, children_visits, children_rewards, children_discounts, children_values,
-                     prior_logits, root_logits, raw_values, node_values, value_scale, maxvisit_init,
+                     prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
                      rescale, mixed, tmp)
         for a in range(A):
             completed[b, a] = tmp[a]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def recompute_minmax(node_count, children_visits, children_rewards, children_discounts, children_values,
                      minmax):
     """Lowest and highest Q over every visited edge of each row (for a reused subtree)."""
@@ -428,7 +495,7 @@ def recompute_minmax(node_count, children_visits, children_rewards, children_dis
         minmax[b, 1] = hi
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def extract_subtree(action, node_count, parents, action_from_parent, node_visits, node_values, raw_values,
                     children_index, children_visits, children_rewards, children_discounts, children_values,
                     prior_logits, prior,

@@ -119,7 +119,8 @@ class _Search:
         """Search-time root ``(log-probabilities, probabilities)`` from the clean masked log-softmax."""
         raise NotImplementedError
 
-    def _finish(self, arrays: dict, root_logits: np.ndarray, gumbel: np.ndarray, new_visits: np.ndarray,
+    def _finish(self, arrays: dict, root_logits: np.ndarray, root_prior: np.ndarray, gumbel: np.ndarray,
+                new_visits: np.ndarray,
                 invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         raise NotImplementedError
 
@@ -252,15 +253,17 @@ class _Search:
             # ---------------------------------------------------------- embeddings [B * M, ...]
             if all(given):
                 root_leaves, spec = pytree.tree_flatten(state)
+                tails = [tuple(x.shape[1:]) for x in root_leaves]
             else:
                 root_leaves, spec = pytree.tree_flatten(tree.embeddings)
+                tails = [tuple(x.shape[2:]) for x in root_leaves]
+            old_leaves = pytree.tree_leaves(tree.embeddings) if tree is not None else None
             rows0 = torch.arange(B, device=device) * M
             buffers = []
-            for i, leaf in enumerate(root_leaves):
-                tail = tuple(leaf.shape[1:]) if all(given) else tuple(leaf.shape[2:])
+            for i, (leaf, tail) in enumerate(zip(root_leaves, tails)):
                 buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
-                if tree is not None:
-                    old = pytree.tree_leaves(tree.embeddings)[i]
+                if old_leaves is not None:
+                    old = old_leaves[i]
                     if tuple(old.shape[2:]) != tail:
                         raise ValueError(f"tree embeddings have shape {tuple(old.shape[2:])} per node, but state "
                                          f"has {tail}")
@@ -268,76 +271,88 @@ class _Search:
                 if all(given):
                     buf.index_copy_(0, rows0, leaf.detach().to(device))
                 buffers.append(buf)
+            # one CPU float tensor per node: the compiled walk moves the embeddings itself
+            fast = (len(buffers) == 1 and device.type == "cpu" and buffers[0].dtype.is_floating_point
+                    and len(tails[0]) >= 1 and S * B * int(np.prod(tails[0])) * buffers[0].element_size() <= 2**26)
             single = isinstance(state if all(given) else tree.embeddings, torch.Tensor)
 
             # ---------------------------------------------------------- simulations
-            leaf_parent = np.zeros(B, dtype=np.int32)
-            leaf_action = np.zeros(B, dtype=np.int32)
-            leaf_node = np.zeros(B, dtype=np.int32)
-            parent_flat = np.zeros(B, dtype=np.int64)
-            leaf_flat = np.zeros(B, dtype=np.int64)
+            leaf = np.zeros((5, B), dtype=np.int64)
             actions = np.zeros((S, B), dtype=np.int64)  # one row per simulation: what recurrent saw stays
-            actions_t = torch.from_numpy(actions)
-            parent_flat_t = torch.from_numpy(parent_flat)
-            leaf_flat_t = torch.from_numpy(leaf_flat)
+            action_rows = torch.from_numpy(actions).unbind(0)
+            parent_flat_t = torch.from_numpy(leaf[3])
+            leaf_flat_t = torch.from_numpy(leaf[4])
             on_cpu = device.type == "cpu"
             tmp = np.zeros(A, dtype=np.float64)
             nonfinite = np.zeros(1, dtype=np.int64)
             dummy_f = np.zeros(B, dtype=np.float32)
             dummy_l = np.zeros((B, A), dtype=np.float32)
             max_depth = M + 1 if self.max_depth is None else self.max_depth
-            sign = -1.0 if self.zero_sum else 1.0
-            mode, qnorm, c1, c2 = self._mode, self._qnorm, self._c1, self._c2
-            vs, mv, rescale, mixed = self._value_scale, self._maxvisit_init, self._rescale, self._mixed
-            tree_args = (arrays["parents"], arrays["action_from_parent"], arrays["node_visits"],
-                         arrays["node_values"], arrays["raw_values"], arrays["children_index"],
-                         arrays["children_visits"], arrays["children_rewards"], arrays["children_discounts"],
-                         arrays["children_values"], arrays["prior_logits"], arrays["prior"], node_count, minmax,
-                         root_logits, root_prior, gumbel, new_visits, considered, table)
-            step = _kernels.step
-            step(*tree_args, False, dummy_f, dummy_f, dummy_l, dummy_f,
-                 leaf_parent, leaf_action, leaf_node, parent_flat, actions[0], leaf_flat,
-                 True, 0, mode, qnorm, c1, c2, vs, mv, rescale, mixed, sign, max_depth, tmp, nonfinite)
+            cfg = np.array([self._mode, self._qnorm, self._c1, self._c2, self._value_scale, self._maxvisit_init,
+                            float(self._rescale), float(self._mixed), -1.0 if self.zero_sum else 1.0,
+                            float(max_depth)], dtype=np.float64)
+            root = np.stack([root_logits, root_prior, gumbel])
+            if fast:
+                d = int(np.prod(tails[0]))
+                store = buffers[0].view(B * M, d).numpy()
+                # a fresh input per simulation: recurrent may keep what it was given
+                inputs_t = torch.empty((S, B) + tails[0], dtype=buffers[0].dtype)
+                inputs = inputs_t.view(S, B, d).numpy()
+                input_rows = inputs_t.unbind(0)
+            else:
+                store = np.zeros((1, 1), dtype=np.float32)
+                inputs = np.zeros((S, 1, 1), dtype=np.float32)
+            step = _kernels.step_for(self._mode, self._qnorm)
+            packs = (arrays["inode"], arrays["fnode"], arrays["iedge"], arrays["fedge"], node_count, minmax, root,
+                     new_visits, considered, table)
+            step(*packs, False, dummy_f, dummy_f, dummy_l, dummy_f, leaf, actions[0],
+                 fast, store, inputs[0], inputs[0], True, 0, cfg, tmp, nonfinite)
+            checked = False
             for k in range(S):
-                if on_cpu:
-                    p_idx, l_idx, act = parent_flat_t, leaf_flat_t, actions_t[k]
+                act = action_rows[k] if on_cpu else action_rows[k].to(device)
+                if fast:
+                    st = input_rows[k]
                 else:
-                    p_idx, l_idx = parent_flat_t.to(device), leaf_flat_t.to(device)
-                    act = actions_t[k].to(device)
-                if single:
-                    st = buffers[0].index_select(0, p_idx)
-                else:
-                    st = pytree.tree_unflatten([b.index_select(0, p_idx) for b in buffers], spec)
+                    p_idx = parent_flat_t if on_cpu else parent_flat_t.to(device)
+                    if single:
+                        st = buffers[0].index_select(0, p_idx)
+                    else:
+                        st = pytree.tree_unflatten([b.index_select(0, p_idx) for b in buffers], spec)
                 out = recurrent(st, act)
-                if k == 0:
+                if not checked:
                     self._check_output(out, B, A, spec, buffers)
+                    f32 = all(x.dtype == torch.float32 for x in out[:4]) and on_cpu
+                    checked = True
                 reward, discount, logits, val, nxt = out
-                if single:
-                    buffers[0].index_copy_(0, l_idx, nxt)
+                if fast:
+                    nxt_np = nxt.reshape(B, -1).numpy()
                 else:
-                    for b, x in zip(buffers, pytree.tree_leaves(nxt)):
-                        b.index_copy_(0, l_idx, x)
-                if on_cpu:
-                    r_np, d_np = reward.float().numpy(), discount.float().numpy()
-                    lg_np, v_np = logits.float().numpy(), val.float().numpy()
+                    l_idx = leaf_flat_t if on_cpu else leaf_flat_t.to(device)
+                    if single:
+                        buffers[0].index_copy_(0, l_idx, nxt)
+                    else:
+                        for b, x in zip(buffers, pytree.tree_leaves(nxt)):
+                            b.index_copy_(0, l_idx, x)
+                    nxt_np = inputs[0]
+                if f32:
+                    r_np, d_np, lg_np, v_np = reward.numpy(), discount.numpy(), logits.numpy(), val.numpy()
                 else:
                     r_np, d_np = reward.float().cpu().numpy(), discount.float().cpu().numpy()
                     lg_np, v_np = logits.float().cpu().numpy(), val.float().cpu().numpy()
-                nxt_k = k + 1
-                step(*tree_args, True, r_np, d_np, lg_np, v_np,
-                     leaf_parent, leaf_action, leaf_node, parent_flat, actions[min(nxt_k, S - 1)], leaf_flat,
-                     nxt_k < S, nxt_k, mode, qnorm, c1, c2, vs, mv, rescale, mixed, sign, max_depth, tmp,
-                     nonfinite)
+                k1 = k + 1 if k + 1 < S else k
+                step(*packs, True, r_np, d_np, lg_np, v_np, leaf, actions[k1],
+                     fast, store, inputs[k1], nxt_np, k + 1 < S, k + 1, cfg, tmp, nonfinite)
             if nonfinite[0]:
                 raise ValueError(f"recurrent returned a non-finite reward, discount or value (or NaN logits) at "
                                  f"{int(nonfinite[0])} of {B * S} leaves")
+            vs, mv, rescale, mixed = self._value_scale, self._maxvisit_init, self._rescale, self._mixed
 
-            action, weights = self._finish(arrays, root_logits, gumbel, new_visits, invalid)
+            action, weights = self._finish(arrays, root_logits, root_prior, gumbel, new_visits, invalid)
             qvalues = np.empty((B, A), dtype=np.float32)
             completed = np.empty((B, A), dtype=np.float32)
             _kernels.root_summary(arrays["children_visits"], arrays["children_rewards"],
                                   arrays["children_discounts"], arrays["children_values"],
-                                  arrays["prior_logits"], root_logits, arrays["raw_values"],
+                                  arrays["prior"], root_prior, arrays["raw_values"],
                                   arrays["node_values"], vs, mv, rescale, mixed, qvalues, completed)
             embeddings = pytree.tree_unflatten(
                 [b.view((B, M) + tuple(b.shape[1:])) for b in buffers], spec)
@@ -457,7 +472,7 @@ class MuZeroSearch(_Search):
             probs = probs.masked_fill(invalid, 0.0)
         return torch.log(probs), probs
 
-    def _finish(self, arrays, root_logits, gumbel, new_visits, invalid):
+    def _finish(self, arrays, root_logits, root_prior, gumbel, new_visits, invalid):
         visits = torch.from_numpy(arrays["children_visits"][:, 0].astype(np.float64))
         weights = visits / visits.sum(dim=1, keepdim=True)
         if self.temperature == 0:
@@ -541,13 +556,13 @@ class GumbelMuZeroSearch(_Search):
     def _table(self) -> np.ndarray:
         return self._table_cache
 
-    def _finish(self, arrays, root_logits, gumbel, new_visits, invalid):
+    def _finish(self, arrays, root_logits, root_prior, gumbel, new_visits, invalid):
         B, A = root_logits.shape
         qvalues = np.empty((B, A), dtype=np.float32)
         completed = np.empty((B, A), dtype=np.float32)
         _kernels.root_summary(arrays["children_visits"], arrays["children_rewards"],
-                              arrays["children_discounts"], arrays["children_values"], arrays["prior_logits"],
-                              root_logits, arrays["raw_values"], arrays["node_values"], self.value_scale,
+                              arrays["children_discounts"], arrays["children_values"], arrays["prior"],
+                              root_prior, arrays["raw_values"], arrays["node_values"], self.value_scale,
                               self.maxvisit_init, self.rescale_values, self.use_mixed_value, qvalues, completed)
         logits = torch.from_numpy(root_logits).double()
         cq = torch.from_numpy(completed).double()

@@ -14,7 +14,12 @@ from recede.planners.mcts import _kernels
 
 __all__ = ["Tree"]
 
-_INT_FIELDS = ("parents", "action_from_parent", "node_visits", "children_index", "children_visits")
+_PACKS = (
+    ("parents", "action_from_parent", "node_visits"),
+    ("node_values", "raw_values"),
+    ("children_index", "children_visits"),
+    ("children_rewards", "children_discounts", "children_values", "prior_logits", "prior"),
+)
 _NODE_FIELDS = ("parents", "action_from_parent", "node_visits", "node_values", "raw_values")
 _EDGE_FIELDS = ("children_index", "children_visits", "children_rewards", "children_discounts",
                 "children_values", "prior_logits", "prior")
@@ -116,7 +121,7 @@ class Tree:
             counts, *(out[f] for f in _NODE_FIELDS), *(out[f] for f in _EDGE_FIELDS), source,
         )
         m_new = max(1, int(counts.max()))
-        out = {f: np.ascontiguousarray(v[:, :m_new]) for f, v in out.items()}
+        out = {f: np.ascontiguousarray(out[f][:, :m_new]) for f in _NODE_FIELDS + _EDGE_FIELDS}
         source = source[:, :m_new]
         flat_src = torch.from_numpy(np.where(source >= 0, source, 0).reshape(-1))
 
@@ -133,12 +138,21 @@ class Tree:
 
 
 def empty_arrays(B: int, M: int, A: int) -> dict[str, np.ndarray]:
-    """Fresh statistics for ``B`` rows of ``M`` node slots: zeros, with every edge unexpanded."""
-    out: dict[str, np.ndarray] = {}
-    for f in _NODE_FIELDS + _EDGE_FIELDS:
-        shape = (B, M) if f in _NODE_FIELDS else (B, M, A)
-        dtype = np.int32 if f in _INT_FIELDS else np.float32
-        out[f] = np.zeros(shape, dtype=dtype)
+    """Fresh statistics for ``B`` rows of ``M`` node slots: zeros, with every edge unexpanded.
+
+    The statistics are packed by type and rank (``inode [3, B, M]``, ``fnode [2, B, M]``,
+    ``iedge [2, B, M, A]``, ``fedge [5, B, M, A]``) for the compiled walk; the returned dict holds
+    the packs and, under each field's name, a view of its slice.
+    """
+    out: dict[str, np.ndarray] = {
+        "inode": np.zeros((3, B, M), dtype=np.int32),
+        "fnode": np.zeros((2, B, M), dtype=np.float32),
+        "iedge": np.zeros((2, B, M, A), dtype=np.int32),
+        "fedge": np.zeros((5, B, M, A), dtype=np.float32),
+    }
+    for pack, names in (("inode", _PACKS[0]), ("fnode", _PACKS[1]), ("iedge", _PACKS[2]), ("fedge", _PACKS[3])):
+        for i, f in enumerate(names):
+            out[f] = out[pack][i]
     out["children_index"].fill(-1)
     out["parents"].fill(-1)
     out["action_from_parent"].fill(-1)

@@ -1,0 +1,175 @@
+"""PETS learning benchmarks on 2 CPU cores: returns after a stated number of environment steps.
+
+    python benchmarks/pets.py --task balance --seed 0        # one task, one seed -> results/pets_balance_s0.json
+    python benchmarks/pets.py --task swingup --seed 0 --oracle   # also the oracle-model MPC ceiling
+    python benchmarks/pets.py --report                       # merge every results/pets_*_s*.json -> pets.json/.md
+
+Tasks and their targets (issue 3):
+
+- ``balance``: continuous CartPole balance (mbrl-lib's task, 200 steps max): return >= 190 by episode 5
+  (episode 1 is the random seed episode).
+- ``swingup``: continuous CartPole swing-up (500 steps): learning curve and final return, beside
+  the return of MPC with the exact (oracle) model at the same planner budget (``--oracle``).
+- ``pendulum``: Gymnasium Pendulum-v1: mean return >= -200 over the last 3 of 15 episodes.
+
+Each run uses the ``default`` preset of ``recede.algos.pets_preset`` (budgets chosen for 2 cores) and
+``torch.set_num_threads(--threads)``. Wall time includes model fitting, planning and env steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+
+TASKS = {
+    "balance": dict(env="cartpole-balance", episodes=6, target="episode-5 return >= 190"),
+    "swingup": dict(env="cartpole-swingup", episodes=10, target="learning curve + final return vs oracle MPC"),
+    "pendulum": dict(env="Pendulum-v1", episodes=15, target="mean of last 3 of 15 episodes >= -200"),
+}
+
+
+def oracle_return(env_name: str, config, episodes: int = 1, seed: int = 0) -> float:
+    """MPC with the exact model (1 particle) at the PETS planner budget on the real env."""
+    from recede.control import MPC
+    from recede.envs import make
+    from recede.models.oracles import oracle_for
+    from recede.planners import make_planner
+
+    env = make(env_name)
+    planner = make_planner(config.planner, horizon=config.horizon, samples=config.samples,
+                           iterations=config.iterations, elites=config.planner_elites,
+                           action_low=env.action_space.low, action_high=env.action_space.high, seed=seed)
+    mpc = MPC(oracle_for(env_name), planner, discount=config.discount)
+    rets = []
+    for ep in range(episodes):
+        obs, _ = env.reset(seed=10_000 + ep)
+        mpc.reset()
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(mpc.act(np.asarray(obs, np.float32)))
+            total += float(r)
+            done = term or trunc
+        rets.append(total)
+    return float(np.mean(rets))
+
+
+def run_task(task: str, seed: int, episodes: int | None, oracle: bool, overrides: dict) -> dict:
+    from recede.algos import PETS, pets_preset
+
+    spec = TASKS[task]
+    episodes = episodes or spec["episodes"]
+    config = pets_preset(spec["env"], seed=seed, **overrides)
+    with tempfile.TemporaryDirectory(prefix=f"pets_{task}_") as tmp:
+        agent = PETS(spec["env"], config=config, run_dir=Path(tmp) / "run", tensorboard=False)
+        start = time.perf_counter()
+
+        def cb(e: dict) -> None:
+            if e["event"] == "episode":
+                print(f"[{task} s{seed}] episode {e['episode'] + 1}: return {e['ret']:.1f} ({e['length']} steps, "
+                      f"plan {e['plan_ms']:.0f} ms/step, {time.perf_counter() - start:.0f} s)", flush=True)
+
+        rows = agent.learn(episodes, callback=cb)
+        wall = time.perf_counter() - start
+    rets = [float(r["ret"]) for r in rows]
+    out = dict(task=task, env=spec["env"], seed=seed, episodes=len(rows), env_steps=int(rows[-1]["env_steps"]),
+               wall_s=round(wall, 1), returns=[round(r, 2) for r in rets],
+               plan_ms=[None if not np.isfinite(r["plan_ms"]) else round(float(r["plan_ms"]), 1) for r in rows],
+               fit_s=[round(float(r.get("fit_s", 0.0) or 0.0), 2) for r in rows], config=config.to_dict(),
+               torch_threads=torch.get_num_threads())
+    if task == "balance":
+        out["episode5_return"] = rets[4] if len(rets) >= 5 else None
+        out["pass"] = bool(len(rets) >= 5 and max(rets[:5]) >= 190 and rets[4] >= 190)
+    elif task == "pendulum":
+        out["last3_mean"] = float(np.mean(rets[-3:]))
+        out["pass"] = bool(len(rets) >= 15 and out["last3_mean"] >= -200)
+    else:
+        out["final_return"] = rets[-1]
+        out["best_return"] = max(rets)
+    if oracle:
+        t0 = time.perf_counter()
+        out["oracle_return"] = round(oracle_return(spec["env"], config), 2)
+        out["oracle_wall_s"] = round(time.perf_counter() - t0, 1)
+    return out
+
+
+def report() -> None:
+    runs = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / "pets_*_s*.json")))]
+    by_task: dict[str, list[dict]] = {}
+    for r in runs:
+        by_task.setdefault(r["task"], []).append(r)
+    summary = {"machine": f"{platform.machine()}, {os.cpu_count()} cores (shared)", "runs": runs, "tasks": {}}
+    lines = ["# PETS benchmarks (recede, CPU)", "",
+             f"Machine: {summary['machine']}; torch {torch.__version__}. Each row is one seed; wall time covers "
+             "fitting, planning and env steps. Episode 1 is the random seed episode.", "",
+             "| task | target | seeds | episodes | env steps | wall (s) | result | pass |",
+             "|---|---|---|---|---|---|---|---|"]
+    for task, rs in sorted(by_task.items()):
+        for r in sorted(rs, key=lambda r: r["seed"]):
+            if task == "balance":
+                res = f"episode 5: {r['episode5_return']:.0f}; returns {r['returns']}"
+            elif task == "pendulum":
+                res = f"last-3 mean {r['last3_mean']:.1f}; returns {[round(x) for x in r['returns']]}"
+            else:
+                res = (f"final {r['final_return']:.1f}, best {r['best_return']:.1f}"
+                       + (f"; oracle MPC {r['oracle_return']:.1f}" if "oracle_return" in r else "")
+                       + f"; returns {[round(x) for x in r['returns']]}")
+            ok = r.get("pass")
+            lines.append(f"| {task} | {TASKS[task]['target']} | {r['seed']} | {r['episodes']} | {r['env_steps']} | "
+                         f"{r['wall_s']} | {res} | {'yes' if ok else ('no' if ok is not None else '-')} |")
+        summary["tasks"][task] = {"seeds": sorted(r["seed"] for r in rs)}
+    (RESULTS / "pets.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (RESULTS / "pets.md").write_text("\n".join(lines) + "\n")
+    swing = by_task.get("swingup")
+    if swing:
+        sys.path.insert(0, str(HERE.parent / "src"))
+        from recede.algos._plots import plot_learning_curve
+
+        ref = next((r["oracle_return"] for r in swing if "oracle_return" in r), None)
+        plot_learning_curve(RESULTS / "pets_swingup_curve.png", [], title="PETS, cartpole-swingup",
+                            reference=ref, curves={"PETS": [r["returns"] for r in swing]})
+    print("\n".join(lines))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--task", choices=sorted(TASKS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--oracle", action="store_true", help="also measure oracle-model MPC (swing-up ceiling)")
+    ap.add_argument("--set", nargs="*", default=[], help="preset overrides KEY=VALUE")
+    ap.add_argument("--report", action="store_true")
+    args = ap.parse_args()
+    if args.report:
+        report()
+        return
+    if args.task is None:
+        ap.error("--task is required unless --report")
+    torch.set_num_threads(args.threads)
+    overrides = {}
+    for kv in args.set:
+        k, v = kv.split("=", 1)
+        overrides[k] = json.loads(v) if v[:1].isdigit() or v[:1] in "-[{" or v in ("true", "false") else v
+    out = run_task(args.task, args.seed, args.episodes, args.oracle, overrides)
+    RESULTS.mkdir(exist_ok=True)
+    custom = bool(overrides) or args.episodes is not None
+    path = RESULTS / (f"custom_pets_{args.task}_s{args.seed}.json" if custom else f"pets_{args.task}_s{args.seed}.json")
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in out.items() if k != "config"}))
+
+
+if __name__ == "__main__":
+    main()

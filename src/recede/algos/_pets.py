@@ -1,0 +1,403 @@
+"""PETS (Chua et al. 2018): a probabilistic ensemble, particles, and CEM/iCEM through it, in a data loop.
+
+The recipe composes the pieces below it and adds no search or return code::
+
+    EnsembleModel (models) -> Objective with particles (objectives) -> CEM / iCEM (planners) -> MPC (control)
+
+Loop: ``seed_episodes`` episodes of uniformly random actions; then, per episode, fit the ensemble on
+all data, run MPC through it for one episode, store the episode. With ``run_dir`` every step is
+durable (see :class:`~recede.algos.RunDir`) and a killed run continues with ``resume=True``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from recede._io import load_checkpoint, save_checkpoint
+from recede.algos._run import RunDir, register_recipe
+from recede.control import MPC
+from recede.data import ReplayBuffer
+from recede.envs import make as make_env
+from recede.models._ensemble import EnsembleModel, known_reward
+from recede.planners import make_planner
+
+__all__ = ["PETS", "PETSConfig", "pets_preset", "PRESETS"]
+
+_ENV_ALIASES = {"recede/CartPoleBalance-v0": "cartpole-balance", "recede/CartPoleSwingUp-v0": "cartpole-swingup"}
+
+
+@dataclass(frozen=True)
+class PETSConfig:
+    """Every setting of a PETS run (kept in the run's ``config.json``).
+
+    Attributes:
+        env: the ``recede.envs`` name of the task.
+        seed: seeds env resets, random actions, model initialisation, planning noise.
+        seed_episodes: episodes of uniformly random actions before the first fit.
+        max_episode_steps: cut episodes to this many steps (``None``: the env's own limit).
+        members: ensemble members ``E``.
+        elites: members kept for imagination ``K`` (chosen on held-out error).
+        hidden: width of the hidden layers.
+        layers: hidden layers.
+        propagation: ``"ts_inf"``, ``"ts1"`` or ``"expectation"``.
+        learned_reward: learn the reward (else the task's known reward and termination are used).
+        max_epochs: epochs per fit at most (early stopping usually ends sooner).
+        max_steps: gradient steps per fit at most (``None``: no cap).
+        batch_size: minibatch per member.
+        lr: Adam learning rate.
+        holdout: fraction of transitions held out for elites and early stopping.
+        patience: epochs without a 1 % improvement before the fit stops.
+        planner: ``"cem"`` or ``"icem"`` (any name of ``recede.planners.make_planner`` works).
+        horizon: planning horizon ``H``.
+        samples: candidate sequences ``N`` per iteration.
+        iterations: planner iterations per step.
+        planner_elites: elites that refit the planner's Gaussian.
+        particles: ``P`` particles per candidate.
+        discount: ``γ`` of the planned return.
+        uncertainty_penalty: ``λ`` times the ensemble's disagreement is subtracted per imagined step.
+    """
+
+    env: str
+    seed: int = 0
+    seed_episodes: int = 1
+    max_episode_steps: int | None = None
+    members: int = 5
+    elites: int = 5
+    hidden: int = 200
+    layers: int = 3
+    propagation: str = "ts_inf"
+    learned_reward: bool = False
+    max_epochs: int = 50
+    max_steps: int | None = 1500
+    batch_size: int = 256
+    lr: float = 1e-3
+    holdout: float = 0.15
+    patience: int = 5
+    planner: str = "icem"
+    horizon: int = 20
+    samples: int = 200
+    iterations: int = 3
+    planner_elites: int = 20
+    particles: int = 5
+    discount: float = 1.0
+    uncertainty_penalty: float = 0.0
+
+    def replace(self, **changes: Any) -> PETSConfig:
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown PETS settings {sorted(unknown)}; valid: "
+                             f"{', '.join(f.name for f in dataclasses.fields(self))}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# Budgets sized for 2 CPU cores (see benchmarks/pets.py); "debug" is for tests and smoke runs.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "default": {
+        "cartpole-balance": dict(horizon=15, samples=150, iterations=3, planner_elites=15, hidden=128),
+        "cartpole-swingup": dict(horizon=45, samples=150, iterations=3, planner_elites=15, hidden=64),
+        "Pendulum-v1": dict(horizon=20, samples=200, iterations=3, planner_elites=20, hidden=128),
+    },
+    "debug": {
+        "*": dict(members=3, elites=2, hidden=16, layers=2, max_epochs=3, max_steps=30, horizon=5, samples=16,
+                  iterations=2, planner_elites=4, particles=2, max_episode_steps=20),
+    },
+}
+
+
+def pets_preset(env: str, size: str = "default", **overrides: Any) -> PETSConfig:
+    """The :class:`PETSConfig` of preset ``size`` (``"default"`` or ``"debug"``) for ``env``, with overrides."""
+    if size not in PRESETS:
+        raise ValueError(f"unknown PETS preset {size!r}; valid: {', '.join(PRESETS)}")
+    table = PRESETS[size]
+    base = dict(table.get(env, table.get("*", {})))
+    return PETSConfig(env=env, **base).replace(**overrides)
+
+
+def _env_name(env: Any) -> str:
+    spec = getattr(env, "spec", None)
+    name = getattr(spec, "id", None)
+    if name is None:
+        raise ValueError("PETS: pass the environment's recede.envs name (a string) or an env with a spec id")
+    return _ENV_ALIASES.get(name, name)
+
+
+class PETS:
+    """The PETS agent and its training loop (SB3-like: ``PETS(env).learn(episodes=10)``).
+
+    Args:
+        env: a ``recede.envs`` name (``"cartpole-swingup"``) or a Gymnasium env made by ``recede.envs.make``.
+        config: a :class:`PETSConfig` (default: the ``"default"`` preset of the env).
+        run_dir: where to keep the run (config, metrics, checkpoints, replay, plots); ``None``: memory only.
+        resume: continue the run in ``run_dir`` (its ``config.json`` wins over ``config``).
+        tensorboard: also log to ``run_dir/tb``.
+        **overrides: settings replacing the config's (``PETS("Pendulum-v1", horizon=30)``).
+    """
+
+    def __init__(
+        self,
+        env: str | Any,
+        *,
+        config: PETSConfig | None = None,
+        run_dir: str | os.PathLike | None = None,
+        resume: bool = False,
+        tensorboard: bool = True,
+        **overrides: Any,
+    ) -> None:
+        if isinstance(env, str):
+            env_name, self.env = env, None
+        else:
+            env_name, self.env = _env_name(env), env
+        self.run: RunDir | None = None
+        if run_dir is not None:
+            self.run = RunDir(run_dir, resume=resume, tensorboard=tensorboard)
+            if resume:
+                saved = self.run.read_config()
+                if saved.get("algo") != "pets":
+                    raise ValueError(f"--resume: {run_dir} is a {saved.get('algo')!r} run, not a PETS run")
+                config = PETSConfig(**saved["pets"])
+        if config is None:
+            config = pets_preset(env_name)
+        if config.env != env_name:
+            config = config.replace(env=env_name)
+        self.config = config.replace(**overrides) if overrides else config
+        if self.env is None:
+            self.env = make_env(env_name)
+        c = self.config
+        space = self.env.action_space
+        self.action_low = np.asarray(space.low, dtype=np.float32)
+        self.action_high = np.asarray(space.high, dtype=np.float32)
+        self.obs_dim = int(np.prod(self.env.observation_space.shape))
+        self.action_dim = int(np.prod(space.shape))
+        self.model = self._build_model()
+        self.planner = make_planner(c.planner, horizon=c.horizon, samples=c.samples, iterations=c.iterations,
+                                    elites=c.planner_elites, action_low=self.action_low,
+                                    action_high=self.action_high, seed=c.seed)
+        self.mpc = MPC(self.model, self.planner, discount=c.discount, particles=c.particles,
+                       uncertainty_penalty=c.uncertainty_penalty)
+        self.buffer = ReplayBuffer(None if self.run is None else self.run.replay_dir)
+        self.fitted_on = 0  # transitions the model was last fitted on
+        self.last_fit: dict[str, Any] = {}
+        if self.run is not None:
+            if resume:
+                self._restore_run()
+            else:
+                self.run.write_config({"algo": "pets", "env": env_name, "pets": c.to_dict()})
+        self.reset()
+
+    # ------------------------------------------------------------------------------------ pieces
+    def _build_model(self) -> EnsembleModel:
+        c = self.config
+        reward_fn = terminated_fn = None
+        if not c.learned_reward:
+            try:
+                known = known_reward(c.env)
+            except ValueError:
+                raise ValueError(f"PETS: environment {c.env!r} has no known reward; use learned_reward=True") from None
+            reward_fn, terminated_fn = known, known.terminated
+        return EnsembleModel(self.obs_dim, self.action_dim, members=c.members, elites=c.elites, hidden=c.hidden,
+                             layers=c.layers, propagation=c.propagation, reward_fn=reward_fn,
+                             terminated_fn=terminated_fn, learned_reward=c.learned_reward, seed=c.seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the MPC warm start and restart planning noise from ``seed`` (default: the config's)."""
+        seed = self.config.seed if seed is None else int(seed)
+        self.mpc.reset()
+        self.planner.reseed(seed)
+        self.model.reseed(seed)
+
+    def act(self, obs: Any) -> np.ndarray:
+        """The MPC action ``[A]`` for one observation (the warm start carries over between calls)."""
+        return np.asarray(self.mpc.act(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
+
+    @property
+    def episodes_done(self) -> int:
+        """Complete episodes collected (an interrupted episode's data is kept but not counted)."""
+        return sum(1 for e in self.buffer if not e.info.get("interrupted"))
+
+    @property
+    def env_steps(self) -> int:
+        return self.buffer.num_transitions
+
+    # ------------------------------------------------------------------------------------ training
+    def fit_model(self) -> dict[str, Any]:
+        """Fit the ensemble on every stored transition; returns the fit's summary."""
+        c = self.config
+        data = self.buffer.transitions()
+        start = time.perf_counter()
+        rep = self.model.fit(data.obs, data.action, data.next_obs, data.reward if c.learned_reward else None,
+                             max_epochs=c.max_epochs, max_steps=c.max_steps, batch_size=c.batch_size, lr=c.lr,
+                             holdout=c.holdout, patience=c.patience, seed=c.seed * 7919 + len(self.buffer))
+        self.fitted_on = self.buffer.num_transitions
+        self.last_fit = dict(model_loss=rep.final_loss, holdout_mse=rep.final_holdout_mse, fit_epochs=rep.epochs,
+                             fit_steps=rep.steps, fit_s=time.perf_counter() - start, elites=rep.elites)
+        return self.last_fit
+
+    def learn(self, episodes: int, *, callback: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+        """Collect episodes until ``episodes`` complete ones exist in total (seed episodes included).
+
+        ``callback(event)`` receives ``{"event": "fit" | "step" | "episode", ...}`` dicts (live figures
+        for a progress bar). Returns the metric rows of all episodes so far.
+        """
+        if not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+        c = self.config
+        limit = c.max_episode_steps or getattr(getattr(self.env, "spec", None), "max_episode_steps", None) or 1000
+        while self.episodes_done < episodes:
+            index = self.episodes_done
+            kind = "seed" if index < c.seed_episodes else "mpc"
+            fit: dict[str, Any] = {}
+            if kind == "mpc" and self.fitted_on != self.buffer.num_transitions:
+                if callback is not None:
+                    callback({"event": "fit_start", "episode": index})
+                fit = self.fit_model()
+                if callback is not None:
+                    callback({"event": "fit", "episode": index, **fit})
+            row = self._episode(index, kind, limit, callback)
+            row.update({k: v for k, v in (fit or {}).items() if k != "elites"})
+            if self.run is not None:
+                self.run.log(row, step=index)
+                self._checkpoint()
+                self._plot()
+            elif not hasattr(self, "_rows"):
+                self._rows = [row]
+            else:
+                self._rows.append(row)
+            if callback is not None:
+                callback({"event": "episode", **row})
+        return self.metrics
+
+    @property
+    def metrics(self) -> list[dict[str, Any]]:
+        """One row per episode: return, length, env steps, model loss, wall times."""
+        return list(self.run.rows) if self.run is not None else list(getattr(self, "_rows", []))
+
+    def _episode(self, index: int, kind: str, limit: int, callback: Callable | None) -> dict[str, Any]:
+        c = self.config
+        draw = len(self.buffer)  # episodes stored, interrupted ones included: a fresh seed after a resume
+        obs, _ = self.env.reset(seed=c.seed * 100_003 + draw)
+        rng = np.random.default_rng(c.seed * 100_003 + draw)
+        self.reset(c.seed * 1_000 + draw)
+        writer = self.buffer.start_episode(obs, info={"kind": kind, "episode": index})
+        total, t, done = 0.0, 0, False
+        start = time.perf_counter()
+        plan_time = 0.0
+        while not done and t < limit:
+            if kind == "seed":
+                action = rng.uniform(self.action_low, self.action_high).astype(np.float32)
+            else:
+                t0 = time.perf_counter()
+                action = self.act(obs)
+                plan_time += time.perf_counter() - t0
+            obs, reward, terminated, truncated, _ = self.env.step(action)
+            t += 1
+            truncated = bool(truncated) or t >= limit
+            writer.add(action, float(reward), obs, bool(terminated), truncated)
+            total += float(reward)
+            done = bool(terminated) or truncated
+            if callback is not None:
+                callback({"event": "step", "episode": index, "t": t, "return": total, "limit": limit})
+        writer.finish()
+        wall = time.perf_counter() - start
+        return dict(episode=index, kind=kind, ret=total, length=t, env_steps=self.env_steps,
+                    plan_ms=1000 * plan_time / t if kind == "mpc" and t else float("nan"), episode_s=wall)
+
+    # ------------------------------------------------------------------------------------ persistence
+    def _state(self) -> dict[str, Any]:
+        return {"algo": "pets", "config": self.config.to_dict(), "model": self.model.config(),
+                "fitted_on": self.fitted_on, "episodes_done": self.episodes_done, "env_steps": self.env_steps,
+                "last_fit": self.last_fit}
+
+    def _checkpoint(self) -> None:
+        assert self.run is not None
+        self.run.save_checkpoint(self.model.state_dict(), self._state())
+
+    def _restore_run(self) -> None:
+        assert self.run is not None
+        rows: list[dict[str, Any]] = []
+        if self.run.has_checkpoint():
+            tensors, state = self.run.load_checkpoint()
+            self.model.load_state_dict(tensors)
+            self.fitted_on = int(state.get("fitted_on", 0))
+            self.last_fit = dict(state.get("last_fit", {}))
+            rows = list(state.get("metrics_rows", []))
+        # Episodes stored after the last checkpoint (a kill in between) get their rows back from the data.
+        complete = [e for e in self.buffer if not e.info.get("interrupted")]
+        steps = 0
+        by_index = {int(r["episode"]): r for r in rows}
+        rebuilt = []
+        for e in self.buffer:
+            steps += len(e)
+            if e.info.get("interrupted"):
+                continue
+            i = len(rebuilt)
+            rebuilt.append(by_index.get(i, dict(episode=i, kind=e.info.get("kind", "?"), ret=e.total_reward,
+                                                length=len(e), env_steps=steps)))
+        assert len(rebuilt) == len(complete)
+        self.run.set_rows(rebuilt)
+
+    def _plot(self, reference: float | None = None) -> None:
+        assert self.run is not None
+        from recede.algos._plots import plot_learning_curve
+
+        plot_learning_curve(self.run.plots_dir / "learning_curve.png", self.run.rows,
+                            title=f"PETS on {self.config.env}", reference=reference)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the agent (ensemble weights as safetensors, settings as JSON) to folder ``path``."""
+        return save_checkpoint(path, self.model.state_dict(), self._state())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, env: Any = None) -> PETS:
+        """Rebuild an agent saved with :meth:`save`, or the latest checkpoint of a run directory.
+
+        The agent plans exactly as the saved one did after ``reset()``. ``env`` defaults to a fresh
+        ``recede.envs.make`` of the saved task.
+        """
+        path = Path(path)
+        if (path / "config.json").is_file():  # a run directory
+            path = path / "checkpoints" / "latest"
+        tensors, state = load_checkpoint(path)
+        if state.get("algo") != "pets":
+            raise ValueError(f"{path} is not a PETS checkpoint (algo={state.get('algo')!r})")
+        config = PETSConfig(**state["config"])
+        agent = cls(env if env is not None else config.env, config=config)
+        agent.model.load_state_dict(tensors)
+        agent.fitted_on = int(state.get("fitted_on", 0))
+        agent.last_fit = dict(state.get("last_fit", {}))
+        agent.reset()
+        return agent
+
+    def close(self) -> None:
+        if self.run is not None:
+            self.run.close()
+
+
+def _load_run(path: str | os.PathLike, **kwargs: Any) -> PETS:
+    return PETS.load(path, **kwargs)
+
+
+register_recipe("pets", _load_run)
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """A small summary of metric rows: final and best return, env steps."""
+    rets = [float(r["ret"]) for r in rows]
+    return {"episodes": len(rows), "final_return": rets[-1] if rets else math.nan,
+            "best_return": max(rets) if rets else math.nan,
+            "env_steps": int(rows[-1]["env_steps"]) if rows else 0}
+
+
+__all__ += ["summary"]
