@@ -74,7 +74,8 @@ class MPC:
     ) -> None:
         for name in ("init", "plan", "shift", "reset_rows"):
             if not callable(getattr(planner, name, None)):
-                raise TypeError(f"planner must have init/plan/shift/reset_rows methods; {type(planner).__name__} lacks {name}")
+                raise TypeError("planner must have init/plan/shift/reset_rows methods; "
+                                f"{type(planner).__name__} lacks {name}")
         self.model, self.planner = model, planner
         self.objective = Objective(model, horizon=planner.horizon, discount=discount, terminal_value=terminal_value,
                                    uncertainty_penalty=uncertainty_penalty, particles=particles, compile=compile)

@@ -54,7 +54,8 @@ class FunctionModel(WorldModel):
         for name, fn in dict(_step=step, _reward=reward, _encode=encode, _observe=observe, value=value,
                              terminated=terminated, uncertainty=uncertainty, policy=policy).items():
             object.__setattr__(self, name, fn)
-        self.fns = torch.nn.ModuleList([f for f in (step, reward, *optional.values()) if isinstance(f, torch.nn.Module)])
+        modules = [f for f in (step, reward, *optional.values()) if isinstance(f, torch.nn.Module)]
+        self.fns = torch.nn.ModuleList(modules)
 
     def step(self, state: State, action: torch.Tensor) -> State:
         return self._step(state, action)

@@ -150,7 +150,8 @@ class ShootingPlanner:
         like = torch.empty((), device=device, dtype=dtype)
         low, high = self._bounds(like)
         shape = (batch_size, self.horizon, self.action_dim)
-        return GaussianState(mean=((low + high) / 2).expand(shape).clone(), std=self.init_std.to(like).expand(shape).clone())
+        mean = ((low + high) / 2).expand(shape).clone()
+        return GaussianState(mean=mean, std=self.init_std.to(like).expand(shape).clone())
 
     def shift(self, state: Any) -> Any:
         """Next step's warm start: the mean moves one step earlier, the new last step starts fresh."""
@@ -167,13 +168,15 @@ class ShootingPlanner:
 
     def _check(self, objective: Objective, state: Any) -> tuple[int, torch.Tensor]:
         if not callable(objective):
-            raise TypeError(f"objective must be callable actions[B,N,H,A] -> returns[B,N], got {type(objective).__name__}")
+            raise TypeError("objective must be callable actions[B,N,H,A] -> returns[B,N], "
+                            f"got {type(objective).__name__}")
         h = getattr(objective, "horizon", self.horizon)
         if h != self.horizon:
             raise ValueError(f"the objective's horizon ({h}) differs from the planner's horizon ({self.horizon})")
         mean = state.mean
         if mean.dim() != 3 or mean.shape[1:] != (self.horizon, self.action_dim):
-            raise ValueError(f"warm-start mean must have shape [B, {self.horizon}, {self.action_dim}], got {tuple(mean.shape)}")
+            raise ValueError(f"warm-start mean must have shape [B, {self.horizon}, {self.action_dim}], "
+                             f"got {tuple(mean.shape)}")
         return mean.shape[0], mean
 
     @staticmethod
@@ -186,6 +189,18 @@ class ShootingPlanner:
     def _notify(self, iteration: int, **info: Any) -> None:
         if self.callback is not None:
             self.callback(iteration, info)
+
+
+def refit(elites: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, *, momentum: float,
+          min_std: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """CEM's update: move ``mean, std [B, H, A]`` towards the statistics of ``elites [B, K, H, A]``.
+
+    ``new = momentum·old + (1 − momentum)·elite statistic``; the std is floored at ``min_std``.
+    """
+    a = momentum
+    new_mean = a * mean + (1 - a) * elites.mean(dim=1)
+    new_std = (a * std + (1 - a) * elites.std(dim=1, unbiased=False)).clamp_min(min_std)
+    return new_mean, new_std
 
 
 def take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

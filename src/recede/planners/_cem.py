@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from recede._shapes import check_range
-from recede.planners._base import BestTracker, GaussianState, Objective, PlanResult, ShootingPlanner, take
+from recede.planners._base import BestTracker, GaussianState, Objective, PlanResult, ShootingPlanner, refit, take
 
 __all__ = ["CEM"]
 
@@ -49,7 +49,8 @@ class CEM(ShootingPlanner):
         if not isinstance(elites, int) or not 1 <= elites <= samples:
             raise ValueError(f"elites must be an int in [1, samples={samples}], got {elites!r}")
         check_range("momentum", momentum, 0.0, 0.999)
-        self.elites, self.momentum, self.min_std, self.return_best = elites, float(momentum), float(min_std), return_best
+        self.elites, self.momentum, self.min_std = elites, float(momentum), float(min_std)
+        self.return_best = return_best
 
     @torch.no_grad()
     def plan(self, objective: Objective, state: GaussianState) -> PlanResult:
@@ -59,7 +60,6 @@ class CEM(ShootingPlanner):
         best = BestTracker(self.clip(mean))
         nonfinite = torch.zeros(b, dtype=torch.long, device=mean.device)
         shape = (b, self.samples, self.horizon, self.action_dim)
-        a = self.momentum
         elite_mean_return = None
         for i in range(self.iterations):
             samples = self.clip(mean[:, None] + std[:, None] * self._randn(shape, mean))
@@ -69,8 +69,7 @@ class CEM(ShootingPlanner):
             nonfinite += (returns == float("-inf")).sum(dim=1)
             top, idx = returns.topk(self.elites, dim=1)
             elites = take(samples, idx)
-            mean = a * mean + (1 - a) * elites.mean(dim=1)
-            std = (a * std + (1 - a) * elites.std(dim=1, unbiased=False)).clamp_min(self.min_std)
+            mean, std = refit(elites, mean, std, momentum=self.momentum, min_std=self.min_std)
             best.update(samples, returns)
             elite_mean_return = top.mean(dim=1)
             self._notify(i, returns=returns, mean=mean, std=std, best_return=best.returns)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from recede._shapes import check_positive, check_range
-from recede.planners._base import BestTracker, Objective, PlanResult, ShootingPlanner, take
+from recede.planners._base import BestTracker, Objective, PlanResult, ShootingPlanner, refit, take
 
 __all__ = ["ICEM", "ICEMState", "colored_noise"]
 
@@ -104,7 +104,8 @@ class ICEM(ShootingPlanner):
         self.populations = [max(int(samples * population_decay ** (-i)), 2 * elites, 1) for i in range(iterations)]
         self.populations = [min(p, samples) for p in self.populations]
 
-    def init(self, batch_size: int, *, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> ICEMState:
+    def init(self, batch_size: int, *, device: torch.device | str = "cpu",
+             dtype: torch.dtype = torch.float32) -> ICEMState:
         g = super().init(batch_size, device=device, dtype=dtype)
         return ICEMState(mean=g.mean, std=g.std, elites=g.mean.new_zeros(batch_size, 0, self.horizon, self.action_dim))
 
@@ -137,7 +138,7 @@ class ICEM(ShootingPlanner):
         std, carried = state.std, state.elites
         best = BestTracker(self.clip(mean))
         nonfinite = torch.zeros(b, dtype=torch.long, device=mean.device)
-        a, evaluations = self.momentum, 0
+        evaluations = 0
         for i, n in enumerate(self.populations):
             parts = [self.clip(mean[:, None] + std[:, None] * self._noise(n, b, mean)), carried[:, : self.kept]]
             if i == self.iterations - 1:
@@ -148,8 +149,7 @@ class ICEM(ShootingPlanner):
             nonfinite += (returns == float("-inf")).sum(dim=1)
             _, idx = returns.topk(min(self.elites, samples.shape[1]), dim=1)
             elites = take(samples, idx)
-            mean = a * mean + (1 - a) * elites.mean(dim=1)
-            std = (a * std + (1 - a) * elites.std(dim=1, unbiased=False)).clamp_min(self.min_std)
+            mean, std = refit(elites, mean, std, momentum=self.momentum, min_std=self.min_std)
             best.update(samples, returns)
             carried = elites
             self._notify(i, returns=returns, mean=mean, std=std, best_return=best.returns)

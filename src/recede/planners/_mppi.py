@@ -106,7 +106,8 @@ class MPPI(ShootingPlanner):
                 var = (w[:, :, None, None] * (samples - mean[:, None]) ** 2).sum(dim=1)
                 std = var.sqrt().clamp(self.std_min, self.std_max)
             predicted = (w * torch.where(torch.isfinite(returns), returns, torch.zeros_like(returns))).sum(dim=1)
-            predicted = torch.where(torch.isfinite(returns).any(dim=1), predicted, torch.full_like(predicted, float("-inf")))
+            predicted = torch.where(torch.isfinite(returns).any(dim=1), predicted,
+                                    torch.full_like(predicted, float("-inf")))
             self._notify(i, returns=returns, weights=w, mean=mean, std=std)
         actions = self._finite_or(mean, state.mean)
         return PlanResult(action=actions[:, 0], actions=actions, predicted_return=predicted, nonfinite=nonfinite,
