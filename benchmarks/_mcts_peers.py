@@ -203,10 +203,10 @@ def make_lightzero(wl: Workload, B: int, policy: str, *, deterministic: bool = F
             logits, value = model.predict(model.roots)
         roots = MuZeroMCTSCtree.roots(B, legal)
         if deterministic:
-            roots.prepare_no_noise([0.0] * B, value.tolist(), logits.tolist(), to_play)
+            roots.prepare_no_noise([0.0] * B, logits.tolist(), to_play)
         else:
             noises = rng.dirichlet([cfg.root_dirichlet_alpha] * A, size=B).astype(np.float32).tolist()
-            roots.prepare(cfg.root_noise_weight, noises, [0.0] * B, value.tolist(), logits.tolist(), to_play)
+            roots.prepare(cfg.root_noise_weight, noises, [0.0] * B, logits.tolist(), to_play)
         tree.search(roots, net, roots_np, to_play)
         visits = np.asarray(roots.get_distributions(), dtype=np.float64)
         if full:

@@ -38,7 +38,8 @@ def parse() -> argparse.Namespace:
     p.add_argument("--batch", type=int, nargs="+", default=[1, 16, 256])
     p.add_argument("--libs", nargs="+", default=["recede", "mctx", "lightzero"])
     p.add_argument("--rounds", type=int, default=None, help="timed rounds per library and shape (default 7, quick 2)")
-    p.add_argument("--round-seconds", type=float, default=None, help="target length of one round (default 0.5, quick 0.15)")
+    p.add_argument("--round-seconds", type=float, default=None,
+                   help="target length of one round (default 0.5, quick 0.15)")
     p.add_argument("--threads", type=int, default=None,
                    help="intra-op threads for torch and XLA (default: each library's own default)")
     p.add_argument("--skip-check", action="store_true")
@@ -120,7 +121,7 @@ def main() -> None:
                 mine = next((x for x in entries if x["lib"] == "recede" and x["policy"] == e["policy"]), None)
                 if mine is None:
                     continue
-                ratios = [a / b for a, b in zip(mine["rates"], e["rates"])]
+                ratios = [a / b for a, b in zip(mine["rates"], e["rates"], strict=True)]
                 row = next(x for x in results if x["A"] == A and x["B"] == B and x["lib"] == e["lib"]
                            and x["policy"] == e["policy"])
                 row["recede_ratio_median"] = statistics.median(ratios)
@@ -167,20 +168,21 @@ def correctness(peers, available: list[str], actions: list[int]) -> dict:
                 theirs = peers.make_mctx(wl, B, policy, deterministic=True)(full=True)
                 mv, tv = mine.visit_counts.numpy(), peers.mctx_visits(theirs)
                 res[f"{policy}_rows_equal_visits_vs_mctx"] = f"{int((mv == tv).all(1).sum())}/{B}"
-                res[f"{policy}_same_action_vs_mctx"] = f"{int((mine.action.numpy() == np.asarray(theirs.action)).sum())}/{B}"
+                same = int((mine.action.numpy() == np.asarray(theirs.action)).sum())
+                res[f"{policy}_same_action_vs_mctx"] = f"{same}/{B}"
                 res[f"{policy}_max_abs_diff_action_weights_vs_mctx"] = float(
                     np.abs(mine.action_weights.numpy() - np.asarray(theirs.action_weights)).max())
                 res[f"{policy}_max_abs_diff_root_value_vs_mctx"] = float(
                     np.abs(mine.root_value.numpy() - np.asarray(theirs.search_tree.summary().value)).max())
         if "recede" in available and "lightzero" in available:
-            mine = peers.make_recede(wl, B, "puct", deterministic=True)(full=True)
             tree_norm = _recede_tree_puct(peers, wl, B)
             visits, values = peers.make_lightzero(wl, B, "puct", deterministic=True)(full=True)
-            res["puct_same_most_visited_vs_lightzero"] = f"{int((tree_norm.visit_counts.numpy().argmax(1) == visits.argmax(1)).sum())}/{B}"
-            res["puct_max_abs_diff_root_value_vs_lightzero"] = float(np.abs(tree_norm.root_value.numpy() - values).max())
+            same = int((tree_norm.visit_counts.numpy().argmax(1) == visits.argmax(1)).sum())
+            res["puct_same_most_visited_vs_lightzero"] = f"{same}/{B}"
+            res["puct_max_abs_diff_root_value_vs_lightzero"] = float(
+                np.abs(tree_norm.root_value.numpy() - values).max())
             res["puct_mean_abs_diff_visit_frac_vs_lightzero"] = float(np.abs(
                 tree_norm.action_weights.numpy() - visits / visits.sum(1, keepdims=True)).mean())
-            del mine
         out[f"A={A}"] = res
         print(f"check A={A}: {json.dumps(res)}", flush=True)
     return out

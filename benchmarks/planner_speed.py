@@ -33,6 +33,7 @@ import math
 import os
 import platform
 import random
+import re
 import statistics
 import subprocess
 import sys
@@ -283,7 +284,10 @@ def markdown(results: dict) -> str:
     L.append("## Notes on the peers")
     L.append("")
     for lib, note in results["notes"].items():
-        L.append(f"- **{lib}**: " + " ".join(line.strip() for line in (note or "").strip().splitlines()))
+        # the adapter docstring: a title line, then "* " items that may wrap over several lines
+        head, *items = re.split(r"\n\s*\* ", (note or "").strip())
+        L.append(f"- **{lib}**: {' '.join(head.split())}")
+        L.extend(f"  - {' '.join(item.split())}" for item in items)
     L.append("")
     return "\n".join(L)
 

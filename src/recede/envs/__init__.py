@@ -61,3 +61,16 @@ def _register_builtin() -> None:
 
 _register_gym_ids()
 _register_builtin()
+
+
+# dm_control suite tasks (state observations, action repeat 2): "dmc:cartpole-balance", "dmc:reacher-easy", ...
+def _register_dmc() -> None:
+    from recede.envs._dmc import DMC_TASKS
+
+    for _name, (_domain, _task) in DMC_TASKS.items():
+        register(f"dmc:{_name}", f"recede.envs._dmc:{_name.replace('-', '_')}", requires=("dm_control",),
+                 install="pip install dm_control", description=f"dm_control {_domain}-{_task}, action repeat 2",
+                 overwrite=True)
+
+
+_register_dmc()

@@ -16,8 +16,9 @@ call of a compiled (numba) walk over all ``B`` trees (``_kernels.step``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -233,7 +234,8 @@ class _Search:
                 arrays["node_visits"][fresh_rows, 0] = 1
                 # a kept root's value: the mean of its new raw value and every return backed up into it
                 cv = arrays["children_visits"][:, 0].astype(np.float64)
-                q = arrays["children_rewards"][:, 0] + arrays["children_discounts"][:, 0] * arrays["children_values"][:, 0]
+                q = (arrays["children_rewards"][:, 0]
+                     + arrays["children_discounts"][:, 0] * arrays["children_values"][:, 0])
                 n_children = cv.sum(axis=1)
                 arrays["node_values"][:, 0] = (v0 + (cv * q).sum(axis=1)) / (1.0 + n_children)
                 arrays["node_visits"][:, 0] = np.maximum(arrays["node_visits"][:, 0], 1 + n_children).astype(np.int32)
@@ -260,7 +262,7 @@ class _Search:
             old_leaves = pytree.tree_leaves(tree.embeddings) if tree is not None else None
             rows0 = torch.arange(B, device=device) * M
             buffers = []
-            for i, (leaf, tail) in enumerate(zip(root_leaves, tails)):
+            for i, (leaf, tail) in enumerate(zip(root_leaves, tails, strict=True)):
                 buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
                 if old_leaves is not None:
                     old = old_leaves[i]
@@ -325,20 +327,24 @@ class _Search:
                     checked = True
                 reward, discount, logits, val, nxt = out
                 if fast:
-                    nxt_np = nxt.reshape(B, -1).numpy()
+                    nxt_np = np.ascontiguousarray(nxt.reshape(B, -1).numpy())
                 else:
                     l_idx = leaf_flat_t if on_cpu else leaf_flat_t.to(device)
                     if single:
                         buffers[0].index_copy_(0, l_idx, nxt)
                     else:
-                        for b, x in zip(buffers, pytree.tree_leaves(nxt)):
+                        for b, x in zip(buffers, pytree.tree_leaves(nxt), strict=True):
                             b.index_copy_(0, l_idx, x)
                     nxt_np = inputs[0]
+                # contiguous copies where needed: one compiled specialisation whatever the model returns
                 if f32:
-                    r_np, d_np, lg_np, v_np = reward.numpy(), discount.numpy(), logits.numpy(), val.numpy()
+                    r_np, d_np = np.ascontiguousarray(reward.numpy()), np.ascontiguousarray(discount.numpy())
+                    lg_np, v_np = np.ascontiguousarray(logits.numpy()), np.ascontiguousarray(val.numpy())
                 else:
-                    r_np, d_np = reward.float().cpu().numpy(), discount.float().cpu().numpy()
-                    lg_np, v_np = logits.float().cpu().numpy(), val.float().cpu().numpy()
+                    r_np = np.ascontiguousarray(reward.float().cpu().numpy())
+                    d_np = np.ascontiguousarray(discount.float().cpu().numpy())
+                    lg_np = np.ascontiguousarray(logits.float().cpu().numpy())
+                    v_np = np.ascontiguousarray(val.float().cpu().numpy())
                 k1 = k + 1 if k + 1 < S else k
                 step(*packs, True, r_np, d_np, lg_np, v_np, leaf, actions[k1],
                      fast, store, inputs[k1], nxt_np, k + 1 < S, k + 1, cfg, tmp, nonfinite)
@@ -397,7 +403,7 @@ class _Search:
         leaves, nspec = pytree.tree_flatten(nxt)
         if nspec != spec or len(leaves) != len(buffers):
             raise ValueError("recurrent's next_state must have the structure of the root state")
-        for x, b in zip(leaves, buffers):
+        for x, b in zip(leaves, buffers, strict=True):
             if tuple(x.shape) != (B,) + tuple(b.shape[1:]):
                 raise ValueError(f"recurrent's next_state leaf must have shape {[B] + list(b.shape[1:])}, "
                                  f"got {tuple(x.shape)}")

@@ -1,0 +1,171 @@
+"""The building blocks of TD-MPC2 (Hansen et al. 2024): SimNorm, NormedLinear MLPs, a vmapped Q ensemble,
+and discrete regression (two-hot over symlog-spaced bins).
+
+Shapes use arbitrary leading dims ``[...]``; an ensemble adds a leading ``E``.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.func import functional_call, stack_module_state
+
+__all__ = [
+    "SimNorm",
+    "NormedLinear",
+    "mlp",
+    "QEnsemble",
+    "symlog",
+    "symexp",
+    "TwoHot",
+]
+
+
+# ------------------------------------------------------------------------------------------- layers
+class SimNorm(nn.Module):
+    """Simplicial normalisation: split the last dim into groups of ``dim`` and softmax each group.
+
+    ``x [..., L]`` -> ``[..., L]`` where every consecutive block of ``dim`` entries is non-negative and
+    sums to 1 (a point on a simplex). ``L`` must be a multiple of ``dim``.
+    """
+
+    def __init__(self, dim: int = 8) -> None:
+        super().__init__()
+        if not isinstance(dim, int) or dim < 2:
+            raise ValueError(f"SimNorm: dim must be an int >= 2, got {dim!r}")
+        self.dim = dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] % self.dim:
+            raise ValueError(f"SimNorm: last dim {x.shape[-1]} is not a multiple of the group size {self.dim}")
+        shape = x.shape
+        return F.softmax(x.reshape(*shape[:-1], -1, self.dim), dim=-1).reshape(shape)
+
+    def extra_repr(self) -> str:
+        return f"dim={self.dim}"
+
+
+class NormedLinear(nn.Linear):
+    """Linear -> (dropout) -> LayerNorm -> activation (Mish unless given), TD-MPC2's hidden layer."""
+
+    def __init__(self, in_features: int, out_features: int, *, dropout: float = 0.0,
+                 act: nn.Module | None = None) -> None:
+        super().__init__(in_features, out_features)
+        self.ln = nn.LayerNorm(out_features)
+        self.act = nn.Mish() if act is None else act
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = super().forward(x)
+        if self.dropout is not None:
+            x = self.dropout(x)
+        return self.act(self.ln(x))
+
+
+def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, *, act: nn.Module | None = None,
+        dropout: float = 0.0) -> nn.Sequential:
+    """``in_dim -> hidden... -> out_dim``: NormedLinear hidden layers (dropout on the first only); the last
+    layer is NormedLinear with ``act`` when given (e.g. SimNorm), else a plain Linear."""
+    dims = [in_dim, *hidden]
+    layers: list[nn.Module] = [NormedLinear(dims[i], dims[i + 1], dropout=dropout if i == 0 else 0.0)
+                               for i in range(len(dims) - 1)]
+    layers.append(NormedLinear(dims[-1], out_dim, act=act) if act is not None else nn.Linear(dims[-1], out_dim))
+    return nn.Sequential(*layers)
+
+
+def init_weights(m: nn.Module) -> None:
+    """TD-MPC2's initialisation: truncated-normal(0.02) weights and zero biases for linear layers."""
+    if isinstance(m, nn.Linear):
+        nn.init.trunc_normal_(m.weight, std=0.02)
+        if m.bias is not None:
+            nn.init.zeros_(m.bias)
+
+
+class QEnsemble(nn.Module):
+    """``E`` identically shaped MLPs with stacked parameters, evaluated in one ``torch.vmap`` call.
+
+    ``forward(x [..., D]) -> [E, ..., out]``. Parameters are stored as ``[E, ...]`` tensors (one
+    ``nn.Parameter`` per layer tensor), so one optimizer step and one EMA ``lerp`` cover all members,
+    and ``torch.compile`` sees a single batched graph.
+    """
+
+    def __init__(self, members: Sequence[nn.Module]) -> None:
+        super().__init__()
+        if len(members) < 1:
+            raise ValueError("QEnsemble needs at least one member")
+        params, buffers = stack_module_state(list(members))
+        if buffers:
+            raise ValueError("QEnsemble members must have no buffers")
+        self._names = list(params)
+        self.params = nn.ParameterList([nn.Parameter(params[k].detach().clone()) for k in self._names])
+        # a parameter-free skeleton of one member, called functionally with each member's slice
+        base = copy.deepcopy(members[0]).to("meta")
+        object.__setattr__(self, "_base", base)  # not a submodule: it owns no parameters of ours
+        self.size = len(members)
+
+    def _call_one(self, params: tuple[torch.Tensor, ...], x: torch.Tensor) -> torch.Tensor:
+        return functional_call(self._base, dict(zip(self._names, params, strict=True)), (x,))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        self._base.train(self.training)
+        return torch.vmap(self._call_one, in_dims=(0, None), randomness="different")(tuple(self.params), x)
+
+
+# ------------------------------------------------------------------------------------------- regression
+def symlog(x: torch.Tensor) -> torch.Tensor:
+    """``sign(x)·log(1 + |x|)``: compresses large magnitudes, identity-like near zero."""
+    return torch.sign(x) * torch.log1p(x.abs())
+
+
+def symexp(x: torch.Tensor) -> torch.Tensor:
+    """The inverse of :func:`symlog`: ``sign(x)·(exp|x| − 1)``."""
+    return torch.sign(x) * torch.expm1(x.abs())
+
+
+class TwoHot:
+    """Discrete regression over ``bins`` evenly spaced points in symlog space ``[vmin, vmax]``.
+
+    A scalar ``y`` is encoded as the two-hot distribution over the two bins bracketing ``symlog(y)``
+    (weights by linear interpolation), so ``decode(encode(y)) == y`` for ``symlog(y)`` in range. A
+    network predicts logits ``[..., bins]``; :meth:`value` reads them off as ``symexp(E[bin])`` and
+    :meth:`cross_entropy` is the loss against a scalar target.
+    """
+
+    def __init__(self, bins: int = 101, vmin: float = -10.0, vmax: float = 10.0) -> None:
+        if not isinstance(bins, int) or bins < 2:
+            raise ValueError(f"TwoHot: bins must be an int >= 2, got {bins!r}")
+        if not vmin < vmax:
+            raise ValueError(f"TwoHot: need vmin < vmax, got {vmin}, {vmax}")
+        self.bins, self.vmin, self.vmax = bins, float(vmin), float(vmax)
+        self.bin_size = (self.vmax - self.vmin) / (bins - 1)
+
+    def support(self, like: torch.Tensor) -> torch.Tensor:
+        """The bin centres ``[bins]`` in symlog space."""
+        return torch.linspace(self.vmin, self.vmax, self.bins, device=like.device, dtype=like.dtype)
+
+    def encode(self, y: torch.Tensor) -> torch.Tensor:
+        """``y [...]`` -> two-hot probabilities ``[..., bins]`` (targets outside the range are clamped)."""
+        x = symlog(y).clamp(self.vmin, self.vmax)
+        pos = (x - self.vmin) / self.bin_size
+        lo = pos.floor().clamp(0, self.bins - 2)
+        frac = (pos - lo).unsqueeze(-1)
+        lo = lo.long().unsqueeze(-1)
+        out = torch.zeros(*y.shape, self.bins, device=y.device, dtype=y.dtype)
+        out = out.scatter(-1, lo, 1 - frac)
+        return out.scatter_add(-1, lo + 1, frac)
+
+    def decode(self, probs: torch.Tensor) -> torch.Tensor:
+        """Probabilities ``[..., bins]`` -> scalars ``[...]``: ``symexp`` of the expected bin."""
+        return symexp((probs * self.support(probs)).sum(-1))
+
+    def value(self, logits: torch.Tensor) -> torch.Tensor:
+        """Logits ``[..., bins]`` -> the predicted scalar ``[...]``."""
+        return self.decode(F.softmax(logits, dim=-1))
+
+    def cross_entropy(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """``logits [..., bins]``, scalar ``target [...]`` -> the soft cross-entropy ``[...]``."""
+        return -(self.encode(target) * F.log_softmax(logits, dim=-1)).sum(-1)
