@@ -16,8 +16,8 @@ collected in ``NOTES`` so that the results file carries them.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import torch
 from torch import nn
@@ -172,7 +172,8 @@ class RecedeAdapter(Adapter):
     lib = "recede"
 
     def __init__(self, wl: Workload, algo: str = "MPPI", *, batch: int | None = None, seed: int = 0,
-                 compile: bool = True, horizon: int | None = None, terminal_value=None, **planner_kw):
+                 compile: bool = True, horizon: int | None = None, terminal_value=None, warm_start: bool = True,
+                 samples: int | None = None, **planner_kw):
         super().__init__(wl)
         import recede
 
@@ -183,7 +184,8 @@ class RecedeAdapter(Adapter):
         # recede's Objective takes terminal_value=False for "none" (True would use model.value)
         self.objective = recede.Objective(model, horizon=H, discount=1.0, compile=compile,
                                           terminal_value=terminal_value if terminal_value is not None else False)
-        common = dict(horizon=H, samples=wl.samples, action_low=list(wl.low), action_high=list(wl.high),
+        self.warm_start = warm_start
+        common = dict(horizon=H, samples=samples or wl.samples, action_low=list(wl.low), action_high=list(wl.high),
                       seed=seed)
         if algo == "MPPI":
             self.planner = recede.MPPI(iterations=wl.mppi_iterations, temperature=wl.temperature,
@@ -202,7 +204,7 @@ class RecedeAdapter(Adapter):
     def _step(self, states: Tensor) -> Tensor:
         f = self.objective.bind(states)
         result = self.planner.plan(f, self.state)
-        self.state = self.planner.shift(result.state)
+        self.state = self.planner.shift(result.state) if self.warm_start else self.planner.init(self.batch)
         return result.action
 
 

@@ -63,8 +63,17 @@ SPEED_ENTRIES["B64"] = list(SPEED_ENTRIES["A"])
 CLOSED_LOOP_PEERS = ["pytorch-mppi:MPPI", "torchrl:CEM", "torchrl:MPPI", "torchrl:MPPI(+baseline)",
                      "mbrl:CEM", "mbrl:CEM(clipped_normal)", "mbrl:MPPI"]
 # recede variants: (label, algo, horizon, use terminal value)
-CLOSED_LOOP_RECEDE = [(f"recede:{algo}" + (f" H{h}" if h != 20 or v else "") + (" +V" if v else ""), algo, h, v)
-                      for algo in ("CEM", "ICEM", "MPPI") for (h, v) in ((20, False), (20, True), (5, False), (5, True))]
+CLOSED_LOOP_RECEDE = [
+    (f"recede:{algo}" + (f" H{h}" if h != 20 or v else "") + (" +V" if v else ""), algo, h, v, {})
+    for algo in ("CEM", "ICEM", "MPPI") for (h, v) in ((20, False), (20, True), (5, False), (5, True))
+] + [
+    # without a warm start (torchrl's behaviour): a myopic planner then does not commit to an old plan
+    ("recede:CEM (fresh start)", "CEM", 20, False, {"warm_start": False}),
+    ("recede:ICEM (fresh start)", "ICEM", 20, False, {"warm_start": False}),
+    # iCEM with a third of the samples
+    ("recede:ICEM 333 samples", "ICEM", 20, False, {"samples": 333}),
+    ("recede:ICEM 333 samples H5 +V", "ICEM", 5, True, {"samples": 333}),
+]
 
 
 # ------------------------------------------------------------------------------------------ helpers
@@ -146,7 +155,7 @@ def run_speed(wl_name: str, keys: list[str], *, calls: int, warmup: int, seed: i
     nonfinite = {k: 0 for k in adapters}
     rng = random.Random(seed)
     order = list(adapters)
-    for r in range(calls):
+    for _ in range(calls):
         rng.shuffle(order)
         for key in order:
             gc.collect()
@@ -170,7 +179,7 @@ def run_speed(wl_name: str, keys: list[str], *, calls: int, warmup: int, seed: i
         for b in times:
             if a == b:
                 continue
-            paired = statistics.median(x / y for x, y in zip(times[a], times[b]))
+            paired = statistics.median(x / y for x, y in zip(times[a], times[b], strict=True))
             ratios[f"{a} / {b}"] = {"paired_median": paired,
                                      "of_medians": res[a]["median_ms"] / res[b]["median_ms"]}
     return {"workload": wl.description, "batch": wl.batch, "entries": res, "ratios": ratios, "errors": errors}
@@ -207,11 +216,11 @@ def run_closed_loop(only: list[str], *, seeds: int, steps: int, log) -> dict:
 
         V = pendulum_value.pendulum_value()
         out["value_iteration"] = {k: v for k, v in V.info.items() if k != "history"}
-        for label, algo, h, use_v in CLOSED_LOOP_RECEDE:
+        for label, algo, h, use_v, extra in CLOSED_LOOP_RECEDE:
             # eager: a closed-loop return does not depend on compile, and a fresh compiled Objective per
             # (variant, seed) would run into torch.compile's recompile limit
             jobs.append((label, f"recede:{algo}", {"horizon": h, "terminal_value": V if use_v else None,
-                                                   "compile": False}))
+                                                   "compile": False, **extra}))
     for label, key, kw in jobs:
         runs = []
         try:

@@ -202,3 +202,15 @@ def test_errors() -> None:
         MPC(f.model, object())
     with pytest.raises(ValueError, match="discount"):
         MPC(f.model, planner(), discount=2.0)
+
+
+def test_without_warm_start_every_step_starts_afresh() -> None:
+    model = FunctionModel(step=lambda s, a: s + a, reward=lambda s, a, s2: -(s2**2).sum(-1))
+    planner = CEM(horizon=4, samples=16, iterations=2, elites=4, action_low=-1.0, action_high=1.0, seed=0)
+    cold = MPC(model, planner, discount=1.0, warm_start=False)
+    cold.act(torch.ones(2, 1))
+    fresh = planner.init(2)
+    torch.testing.assert_close(cold._warm.mean, fresh.mean)
+    warm = MPC(model, planner, discount=1.0)
+    warm.act(torch.ones(2, 1))
+    assert not torch.equal(warm._warm.mean, fresh.mean)

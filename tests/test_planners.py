@@ -225,7 +225,7 @@ def test_icem_kept_elites_carried_through_shift() -> None:
     shifted = p.shift(res.state)
     assert isinstance(shifted, ICEMState)
     torch.testing.assert_close(shifted.elites[:, :, :-1], kept[:, :, 1:])
-    assert (shifted.elites[:, :, -1] == 0.0).all()  # the bounds' centre
+    torch.testing.assert_close(shifted.elites[:, :, -1], kept[:, :, -1])  # the last action is repeated
     torch.testing.assert_close(shifted.mean[:, :-1], res.state.mean[:, 1:])
     torch.testing.assert_close(shifted.std, p.init(2).std)
     # next step: the first iteration evaluates the shifted elites among its candidates
@@ -353,7 +353,7 @@ def test_result_fields_and_shapes(name: str, pendulum) -> None:
     nxt = p.shift(res.state)
     assert nxt.mean.shape == (3, 6, 1)
     torch.testing.assert_close(nxt.mean[:, :-1], res.state.mean[:, 1:])
-    torch.testing.assert_close(nxt.mean[:, -1], torch.zeros(3, 1))
+    torch.testing.assert_close(nxt.mean[:, -1], res.state.mean[:, -1])  # the last action is repeated
 
 
 @pytest.mark.parametrize("name", PLANNERS)

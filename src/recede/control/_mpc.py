@@ -56,6 +56,9 @@ class MPC:
         planner: a shooting planner (``init``/``plan``/``shift``) whose bounds fit the environment.
         discount, terminal_value, uncertainty_penalty, particles, compile: the objective's settings.
         obs_ndim: rank of one observation (1 for vectors, 3 for images).
+        warm_start: start each step's search from the shifted last plan (``planner.shift``); ``False``
+            starts every step afresh (``planner.init``), which can help a myopic planner that would
+            otherwise keep committing to an old plan.
         device: where the model and planning run.
     """
 
@@ -70,6 +73,7 @@ class MPC:
         particles: int = 1,
         compile: bool = False,
         obs_ndim: int = 1,
+        warm_start: bool = True,
         device: torch.device | str = "cpu",
     ) -> None:
         for name in ("init", "plan", "shift", "reset_rows"):
@@ -79,7 +83,7 @@ class MPC:
         self.model, self.planner = model, planner
         self.objective = Objective(model, horizon=planner.horizon, discount=discount, terminal_value=terminal_value,
                                    uncertainty_penalty=uncertainty_penalty, particles=particles, compile=compile)
-        self.obs_ndim, self.device = obs_ndim, torch.device(device)
+        self.obs_ndim, self.warm_start, self.device = obs_ndim, warm_start, torch.device(device)
         self.reset()
 
     def reset(self, rows: Any = None) -> None:
@@ -131,7 +135,8 @@ class MPC:
         result = self.planner.plan(self.objective.bind(state), self._warm)
         self._state = tree_map(lambda t: t.detach(), state)
         self._action = result.action
-        self._warm = self.planner.shift(result.state)
+        b = result.action.shape[0]
+        self._warm = self.planner.shift(result.state) if self.warm_start else self.planner.init(b, device=self.device)
         return MPCResult(action=result.action, actions=result.actions, predicted_return=result.predicted_return,
                          nonfinite=result.nonfinite, state=self._state, plan=result)
 

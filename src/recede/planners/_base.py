@@ -154,9 +154,15 @@ class ShootingPlanner:
         return GaussianState(mean=mean, std=self.init_std.to(like).expand(shape).clone())
 
     def shift(self, state: Any) -> Any:
-        """Next step's warm start: the mean moves one step earlier, the new last step starts fresh."""
+        """Next step's warm start: the mean moves one step earlier and its last action is repeated;
+        the spread starts fresh.
+
+        Repeating (rather than appending the bounds' centre) keeps the shifted plan as good as it was
+        where the end of the horizon matters, e.g. against a terminal value with a sharp ridge: on
+        Pendulum with an exact value at H = 5, CEM gets -298 this way and -399 with the centre.
+        """
         fresh = self.init(state.mean.shape[0], device=state.mean.device, dtype=state.mean.dtype)
-        mean = torch.cat([state.mean[:, 1:], fresh.mean[:, -1:]], dim=1)
+        mean = torch.cat([state.mean[:, 1:], state.mean[:, -1:]], dim=1)
         return dataclasses.replace(fresh, mean=mean)
 
     def reset_rows(self, state: Any, rows: torch.Tensor) -> Any:

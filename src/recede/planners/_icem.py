@@ -110,12 +110,10 @@ class ICEM(ShootingPlanner):
         return ICEMState(mean=g.mean, std=g.std, elites=g.mean.new_zeros(batch_size, 0, self.horizon, self.action_dim))
 
     def shift(self, state: ICEMState) -> ICEMState:
-        """Shift mean and kept elites one step (their new last step is the bounds' centre); reset the std."""
-        fresh = self.init(state.mean.shape[0], device=state.mean.device, dtype=state.mean.dtype)
-        mean = torch.cat([state.mean[:, 1:], fresh.mean[:, -1:]], dim=1)
-        tail = fresh.mean[:, None, -1:].expand(-1, state.elites.shape[1], -1, -1)
-        elites = torch.cat([state.elites[:, :, 1:], tail], dim=2)
-        return ICEMState(mean=mean, std=fresh.std, elites=elites)
+        """Shift mean and kept elites one step, repeating their last action; reset the std."""
+        g = super().shift(state)
+        elites = torch.cat([state.elites[:, :, 1:], state.elites[:, :, -1:]], dim=2)
+        return ICEMState(mean=g.mean, std=g.std, elites=elites)
 
     def reset_rows(self, state: ICEMState, rows: torch.Tensor) -> ICEMState:
         """Restart rows ``[B]``: their Gaussian is fresh and their kept elites become the bounds' centre."""
