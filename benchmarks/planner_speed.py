@@ -70,8 +70,12 @@ CLOSED_LOOP_RECEDE = [
     # without a warm start (torchrl's behaviour): a myopic planner then does not commit to an old plan
     ("recede:CEM (fresh start)", "CEM", 20, False, {"warm_start": False}),
     ("recede:ICEM (fresh start)", "ICEM", 20, False, {"warm_start": False}),
+    ("recede:CEM H20 +V (fresh start)", "CEM", 20, True, {"warm_start": False}),
+    ("recede:ICEM H20 +V (fresh start)", "ICEM", 20, True, {"warm_start": False}),
+    ("recede:MPPI H20 +V (fresh start)", "MPPI", 20, True, {"warm_start": False}),
     # iCEM with a third of the samples
     ("recede:ICEM 333 samples", "ICEM", 20, False, {"samples": 333}),
+    ("recede:ICEM 333 samples (fresh start)", "ICEM", 20, False, {"samples": 333, "warm_start": False}),
     ("recede:ICEM 333 samples H5 +V", "ICEM", 5, True, {"samples": 333}),
 ]
 
