@@ -36,7 +36,7 @@ RESULTS = HERE / "results"
 
 TASKS = {
     "balance": dict(env="cartpole-balance", episodes=6, target="episode-5 return >= 190"),
-    "swingup": dict(env="cartpole-swingup", episodes=10, target="learning curve + final return vs oracle MPC"),
+    "swingup": dict(env="cartpole-swingup", episodes=8, target="learning curve + final return vs oracle MPC"),
     "pendulum": dict(env="Pendulum-v1", episodes=15, target="mean of last 3 of 15 episodes >= -200"),
 }
 
@@ -105,6 +105,17 @@ def run_task(task: str, seed: int, episodes: int | None, oracle: bool, overrides
     return out
 
 
+NOTES = [
+    "Notes:",
+    "",
+    "- The machine's 2 cores were shared with other jobs during these runs (load average 4-7), so wall "
+    "times are pessimistic; each run used 1 torch thread, and two runs went side by side.",
+    "- Swing-up needs a long horizon at this budget: MPC with the *exact* model fails (the cart leaves the "
+    "track) at horizon 25-40 with 100-200 samples and succeeds at 50, so the preset plans 50 steps ahead.",
+    "- The mbrl-lib planning-speed comparison of the issue was not run (see the session report).",
+]
+
+
 def report() -> None:
     runs = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / "pets_*_s*.json")))]
     by_task: dict[str, list[dict]] = {}
@@ -114,8 +125,8 @@ def report() -> None:
     lines = ["# PETS benchmarks (recede, CPU)", "",
              f"Machine: {summary['machine']}; torch {torch.__version__}. Each row is one seed; wall time covers "
              "fitting, planning and env steps. Episode 1 is the random seed episode.", "",
-             "| task | target | seeds | episodes | env steps | wall (s) | result | pass |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| task | target | seed | episodes | env steps | wall (s) | plan ms/step (median) | result | pass |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for task, rs in sorted(by_task.items()):
         for r in sorted(rs, key=lambda r: r["seed"]):
             if task == "balance":
@@ -127,9 +138,37 @@ def report() -> None:
                        + (f"; oracle MPC {r['oracle_return']:.1f}" if "oracle_return" in r else "")
                        + f"; returns {[round(x) for x in r['returns']]}")
             ok = r.get("pass")
+            ms = [m for m in r["plan_ms"] if m is not None]
+            med = f"{float(np.median(ms)):.0f}" if ms else "-"
             lines.append(f"| {task} | {TASKS[task]['target']} | {r['seed']} | {r['episodes']} | {r['env_steps']} | "
-                         f"{r['wall_s']} | {res} | {'yes' if ok else ('no' if ok is not None else '-')} |")
+                         f"{r['wall_s']} | {med} | {res} | {'yes' if ok else ('no' if ok is not None else '-')} |")
         summary["tasks"][task] = {"seeds": sorted(r["seed"] for r in rs)}
+    lines += ["", "Budgets (the `default` preset of `recede.algos.pets_preset`; iCEM, TS-inf, 5 members, "
+              "5 particles, known reward and termination):", ""]
+    for task, rs in sorted(by_task.items()):
+        c = rs[0]["config"]
+        lines.append(f"- {task}: horizon {c['horizon']}, {c['samples']} samples x {c['iterations']} iterations, "
+                     f"{c['particles']} particles, ensemble {c['members']} x {c['layers']} hidden layers of "
+                     f"{c['hidden']}, fit: batch {c['batch_size']}, {c.get('min_steps', 0)}-{c['max_steps']} steps "
+                     f"(early stopping), "
+                     f"{c['seed_episodes']} random seed episode, torch threads {rs[0]['torch_threads']}.")
+    lines += ["", "Summary over seeds:", ""]
+    for task, rs in sorted(by_task.items()):
+        if task == "balance":
+            vals = [r["episode5_return"] for r in rs]
+            lines.append(f"- balance: episode-5 return mean {np.mean(vals):.1f} over {len(rs)} seed(s); "
+                         f"{sum(bool(r['pass']) for r in rs)}/{len(rs)} pass")
+        elif task == "pendulum":
+            vals = [r["last3_mean"] for r in rs]
+            lines.append(f"- pendulum: last-3 mean {np.mean(vals):.1f} over {len(rs)} seed(s); "
+                         f"{sum(bool(r['pass']) for r in rs)}/{len(rs)} pass")
+        else:
+            vals = [r["final_return"] for r in rs]
+            orc = [r["oracle_return"] for r in rs if "oracle_return" in r]
+            lines.append(f"- swingup: final return mean {np.mean(vals):.1f} over {len(rs)} seed(s) after "
+                         f"{rs[0]['episodes']} episodes; oracle-model MPC at the same budget "
+                         f"{np.mean(orc):.1f}" if orc else "")
+    lines += ["", *NOTES]
     (RESULTS / "pets.json").write_text(json.dumps(summary, indent=2) + "\n")
     (RESULTS / "pets.md").write_text("\n".join(lines) + "\n")
     swing = by_task.get("swingup")

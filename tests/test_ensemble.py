@@ -213,3 +213,41 @@ def test_uncertainty_penalty_keeps_the_planner_in_well_modelled_states():
         return float(np.where(np.abs(path) <= 1.6, path, -10.0).sum())
 
     assert true_return(careful) > true_return(greedy) + 20
+
+
+@pytest.mark.parametrize("members", [2, 7])
+def test_all_members_run_in_one_batched_call_per_layer(members):
+    from torch.overrides import TorchFunctionMode
+
+    class Count(TorchFunctionMode):
+        def __init__(self):
+            super().__init__()
+            self.matmuls = 0
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            if func in (torch.bmm, torch.baddbmm, torch.matmul, torch.mm, torch.addmm, torch.Tensor.__matmul__):
+                self.matmuls += 1
+            return func(*args, **(kwargs or {}))
+
+    for propagation in ("ts_inf", "ts1", "expectation"):
+        model = EnsembleModel(3, 1, members=members, elites=members, hidden=8, layers=3, propagation=propagation,
+                              reward_fn=known_reward("Pendulum-v1"))
+        with Count() as count, torch.no_grad():
+            model.step(torch.zeros(2, 4, members, 3), torch.zeros(2, 4, members, 1))
+        assert count.matmuls == 4  # layers + 1, whatever the number of members
+
+
+@pytest.mark.parametrize("propagation", ["ts_inf", "ts1", "expectation"])
+def test_batch_rows_are_independent(propagation):
+    model = EnsembleModel(3, 1, members=3, elites=3, hidden=8, layers=2, propagation=propagation,
+                          reward_fn=known_reward("Pendulum-v1"), seed=5)
+    s, a = torch.randn(2, 4, 3, 3), torch.randn(2, 4, 3, 1)
+    with torch.no_grad():
+        model.reseed(1)
+        first = model.step(s, a)
+        s2 = s.clone()
+        s2[1] += 10.0  # change only problem 1
+        model.reseed(1)
+        second = model.step(s2, a)
+    torch.testing.assert_close(first[0], second[0])
+    assert not torch.allclose(first[1], second[1])

@@ -249,7 +249,9 @@ def save_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], s
     return path
 
 
-def load_checkpoint(path: str | os.PathLike, *, device: torch.device | str = "cpu") -> tuple[dict[str, torch.Tensor], dict]:
+def load_checkpoint(
+    path: str | os.PathLike, *, device: torch.device | str = "cpu"
+) -> tuple[dict[str, torch.Tensor], dict]:
     """Read a checkpoint folder written by :func:`save_checkpoint`: ``(tensors, state)``.
 
     Raises:

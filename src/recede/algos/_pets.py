@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from recede._io import load_checkpoint, save_checkpoint
 from recede.algos._run import RunDir, register_recipe
@@ -53,6 +52,8 @@ class PETSConfig:
         learned_reward: learn the reward (else the task's known reward and termination are used).
         max_epochs: epochs per fit at most (early stopping usually ends sooner).
         max_steps: gradient steps per fit at most (``None``: no cap).
+        min_steps: gradient steps per fit at least (early stopping waits for them; epochs on little
+            data are only a step or two long).
         batch_size: minibatch per member.
         lr: Adam learning rate.
         holdout: fraction of transitions held out for elites and early stopping.
@@ -79,7 +80,8 @@ class PETSConfig:
     learned_reward: bool = False
     max_epochs: int = 50
     max_steps: int | None = 1500
-    batch_size: int = 256
+    min_steps: int = 150
+    batch_size: int = 64
     lr: float = 1e-3
     holdout: float = 0.15
     patience: int = 5
@@ -107,12 +109,12 @@ class PETSConfig:
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {
         "cartpole-balance": dict(horizon=15, samples=150, iterations=3, planner_elites=15, hidden=128),
-        "cartpole-swingup": dict(horizon=45, samples=150, iterations=3, planner_elites=15, hidden=64),
+        "cartpole-swingup": dict(horizon=50, samples=100, iterations=3, planner_elites=10, hidden=64),
         "Pendulum-v1": dict(horizon=20, samples=200, iterations=3, planner_elites=20, hidden=128),
     },
     "debug": {
-        "*": dict(members=3, elites=2, hidden=16, layers=2, max_epochs=3, max_steps=30, horizon=5, samples=16,
-                  iterations=2, planner_elites=4, particles=2, max_episode_steps=20),
+        "*": dict(members=3, elites=2, hidden=16, layers=2, max_epochs=3, max_steps=30, min_steps=0, horizon=5,
+                  samples=16, iterations=2, planner_elites=4, particles=2, max_episode_steps=20),
     },
 }
 
@@ -168,6 +170,8 @@ class PETS:
                 if saved.get("algo") != "pets":
                     raise ValueError(f"--resume: {run_dir} is a {saved.get('algo')!r} run, not a PETS run")
                 config = PETSConfig(**saved["pets"])
+                if config.env != env_name:
+                    raise ValueError(f"--resume: {run_dir} is a run on {config.env!r}, not on {env_name!r}")
         if config is None:
             config = pets_preset(env_name)
         if config.env != env_name:
@@ -238,7 +242,8 @@ class PETS:
         data = self.buffer.transitions()
         start = time.perf_counter()
         rep = self.model.fit(data.obs, data.action, data.next_obs, data.reward if c.learned_reward else None,
-                             max_epochs=c.max_epochs, max_steps=c.max_steps, batch_size=c.batch_size, lr=c.lr,
+                             max_epochs=c.max_epochs, max_steps=c.max_steps, min_steps=c.min_steps,
+                             batch_size=c.batch_size, lr=c.lr,
                              holdout=c.holdout, patience=c.patience, seed=c.seed * 7919 + len(self.buffer))
         self.fitted_on = self.buffer.num_transitions
         self.last_fit = dict(model_loss=rep.final_loss, holdout_mse=rep.final_holdout_mse, fit_epochs=rep.epochs,

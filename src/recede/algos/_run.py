@@ -153,5 +153,6 @@ def load_agent(run_dir: str | os.PathLike, **kwargs: Any) -> Any:
         raise FileNotFoundError(f"{path} holds no {CONFIG}; it is not a recede run directory")
     algo = read_json(path / CONFIG).get("algo")
     if algo not in _RECIPES:
-        raise ValueError(f"run {path} was made by recipe {algo!r}, which is not known; known: {', '.join(recipe_names())}")
+        known = ", ".join(recipe_names())
+        raise ValueError(f"run {path} was made by recipe {algo!r}, which is not known; known: {known}")
     return _RECIPES[algo](path, **kwargs)

@@ -25,3 +25,11 @@ cli.add_command(eval_cmd)
 def main() -> None:
     """Entry point of the ``recede`` script."""
     cli()
+
+from recede.cli._train_tdmpc2 import tdmpc2 as _tdmpc2  # noqa: E402
+
+train.add_command(_tdmpc2)
+
+from recede.cli._muzero import play as _play  # noqa: E402
+
+cli.add_command(_play)

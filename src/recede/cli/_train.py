@@ -17,8 +17,9 @@ from recede.cli._common import emit_json, progress, set_threads
 
 __all__ = ["train", "DEFAULT_JOB"]
 
-# The embedded default job: PETS on cartpole-swingup at the 2-core preset.
-DEFAULT_JOB: dict[str, Any] = dict(env="cartpole-swingup", episodes=8, preset="default", seed=0, threads=None)
+# The embedded default job: PETS on cartpole-swingup at the 2-core preset (one torch thread: the small
+# ensemble gains little from a second, and a second thread on a busy machine can cost 5x).
+DEFAULT_JOB: dict[str, Any] = dict(env="cartpole-swingup", episodes=8, preset="default", seed=0, threads=1)
 _PETS_ENVS = ("cartpole-balance", "cartpole-swingup", "Pendulum-v1", "MountainCarContinuous-v0")
 
 
@@ -35,6 +36,10 @@ def run_pets(*, env: str, episodes: int, out: str | None, resume: bool, seed: in
 
     set_threads(threads)
     out = out or _default_out("pets", env)
+    if resume and (Path(out) / "config.json").is_file():
+        from recede._io import read_json
+
+        env = read_json(Path(out) / "config.json").get("env", env)  # the run's own task, whatever --env says
     overrides = {k: v for k, v in dict(planner=planner, propagation=propagation, particles=particles,
                                        horizon=horizon, samples=samples,
                                        uncertainty_penalty=uncertainty_penalty).items() if v is not None}
@@ -98,7 +103,8 @@ def train(ctx: click.Context) -> None:
 @click.option("--env", "env_name", default="cartpole-swingup", show_default=True, type=click.Choice(_PETS_ENVS))
 @click.option("--episodes", default=10, show_default=True, type=click.IntRange(min=1),
               help="Episodes in total (random seed episodes included).")
-@click.option("--out", type=click.Path(file_okay=False), default=None, help="Run directory (default runs/pets-ENV-TIME).")
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="Run directory (default runs/pets-ENV-TIME).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out (after a crash or kill).")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--preset", default="default", show_default=True, type=click.Choice(["default", "debug"]))
@@ -121,3 +127,8 @@ def pets(env_name: str, episodes: int, out: str | None, resume: bool, seed: int,
              propagation=propagation, particles=particles, horizon=horizon, samples=samples,
              uncertainty_penalty=uncertainty_penalty, learned_reward=learned_reward, threads=threads,
              tensorboard=not no_tensorboard)
+
+
+from recede.cli._muzero import muzero as _muzero_cmd  # noqa: E402
+
+train.add_command(_muzero_cmd)

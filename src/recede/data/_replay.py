@@ -49,7 +49,8 @@ class Episode:
     def __post_init__(self) -> None:
         t = self.action.shape[0]
         if self.obs.shape[0] != t + 1:
-            raise ValueError(f"Episode: obs must have T + 1 = {t + 1} rows for T = {t} actions, got {self.obs.shape[0]}")
+            raise ValueError(f"Episode: obs must have T + 1 = {t + 1} rows for T = {t} actions, "
+                             f"got {self.obs.shape[0]}")
         for name in ("reward", "terminated", "truncated"):
             if getattr(self, name).shape != (t,):
                 raise ValueError(f"Episode: {name} must have shape [T] = ({t},), got {getattr(self, name).shape}")
@@ -82,7 +83,8 @@ class Episode:
 
 @dataclass(frozen=True)
 class Transitions:
-    """Flat transitions: ``obs [M, ...]``, ``action [M, A]``, ``next_obs [M, ...]``, ``reward [M]``, ``terminated [M]``."""
+    """Flat transitions: ``obs [M, ...]``, ``action [M, A]``, ``next_obs [M, ...]``, ``reward [M]``,
+    ``terminated [M]``."""
 
     obs: np.ndarray
     action: np.ndarray

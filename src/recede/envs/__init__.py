@@ -74,3 +74,15 @@ def _register_dmc() -> None:
 
 
 _register_dmc()
+
+# Two-player tic-tac-toe (self-play, mover's point of view) and its perfect minimax player.
+from recede.envs._tictactoe import TicTacToeEnv, minimax_move, tictactoe_minimax, tictactoe_winner  # noqa: E402
+
+__all__ += ["TicTacToeEnv", "tictactoe_minimax", "minimax_move", "tictactoe_winner"]
+register("tictactoe", "recede.envs._tictactoe:TicTacToeEnv", description="two-player tic-tac-toe (self-play)",
+         overwrite=True)
+
+# Gymnasium's MuJoCo locomotion tasks (actions in [-1, 1]; they terminate when the robot falls), for TD-MPC2.
+for _name in ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5"):
+    register(_name, _name, requires=("mujoco", "imageio"), install="pip install 'gymnasium[mujoco]'",
+             description=f"Gymnasium MuJoCo {_name}", overwrite=True)

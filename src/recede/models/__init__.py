@@ -32,3 +32,19 @@ from recede.models._ensemble import (  # noqa: E402
 )
 
 __all__ += ["EnsembleModel", "FitReport", "ObservationReward", "known_reward", "PROPAGATIONS"]
+
+from recede.models._tdmpc2 import TDMPC2_SIZES, TDMPC2Model, TDMPC2ModelConfig  # noqa: E402
+from recede.models._tdmpc2_layers import QEnsemble, SimNorm, TwoHot, symexp, symlog  # noqa: E402
+
+__all__ += ["TDMPC2Model", "TDMPC2ModelConfig", "TDMPC2_SIZES", "SimNorm", "QEnsemble", "TwoHot", "symlog", "symexp"]
+
+from recede.models._muzero import (  # noqa: E402
+    MuZeroNet,
+    MuZeroNetConfig,
+    h_inverse,
+    h_transform,
+    scalar_to_support,
+    support_to_scalar,
+)
+
+__all__ += ["MuZeroNet", "MuZeroNetConfig", "h_transform", "h_inverse", "scalar_to_support", "support_to_scalar"]

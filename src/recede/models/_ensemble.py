@@ -337,6 +337,7 @@ class EnsembleModel(WorldModel):
         *,
         max_epochs: int = 100,
         max_steps: int | None = None,
+        min_steps: int = 0,
         batch_size: int = 256,
         lr: float = 1e-3,
         holdout: float = 0.2,
@@ -352,7 +353,8 @@ class EnsembleModel(WorldModel):
         A random ``holdout`` fraction (at most ``max_holdout``) is held out; normalisers are fitted on the
         rest; each member trains on its own bootstrap resample; after every epoch each member's
         held-out MSE is measured and its best weights kept; training stops once no member has improved
-        by 1 % for ``patience`` epochs (or at ``max_epochs`` / ``max_steps``). The ``K`` members with the
+        by 1 % for ``patience`` epochs, but not before ``min_steps`` gradient steps (small data sets make
+        short epochs), or at ``max_epochs`` / ``max_steps``. The ``K`` members with the
         lowest held-out MSE become the elites. Warm-starts from the current weights.
         """
         dev = self.in_mean.device
@@ -417,7 +419,7 @@ class EnsembleModel(WorldModel):
         stale, steps, epoch = 0, 0, 0
         bs = min(batch_size, mt)
         done = False
-        while epoch < max_epochs and not done:
+        while (epoch < max_epochs or steps < min_steps) and not done:
             order = torch.argsort(torch.rand(e, mt, generator=gen, device=dev), dim=1)
             idx_all = torch.gather(sample, 1, order)
             total, count = 0.0, 0
@@ -449,7 +451,7 @@ class EnsembleModel(WorldModel):
                 hold_curve.append(float(elite_score))
             if callback is not None:
                 callback(epoch, {"loss": losses[-1], "holdout_mse": hold_curve[-1] if hold_curve else float("nan")})
-            if n_hold > 0 and stale >= patience:
+            if n_hold > 0 and stale >= patience and steps >= min_steps:
                 break
         with torch.no_grad():
             if n_hold > 0:

@@ -12,9 +12,10 @@ A decoder-free latent model: it is trained only to predict rewards, values and i
     terminated (only with ``episodic``): z -> 1[p(done | z) > 0.5]
 
 The spine's :class:`~recede.objectives.Objective` turns these into ``Σ γ^t r_t + γ^H V(z_H)``; the
-model adds no return code. ``value`` uses the policy's mean action and the mean over all Q heads:
-TD-MPC2 averages two randomly chosen heads at a sampled action, whose expectation this is, without
-randomness that no generator could seed.
+model adds no return code. ``value`` uses the policy's mean action and the mean of a fixed pair of Q
+heads (``value_heads``): TD-MPC2 averages a randomly chosen pair at a sampled action; the heads are
+exchangeable, so a fixed pair has the same cost and distribution without randomness that no
+generator could seed.
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ class TDMPC2ModelConfig:
         simnorm_dim: group size of SimNorm.
         dropout: dropout after the first layer of each Q head.
         log_std_min, log_std_max: range of the policy's log-std.
+        value_heads: how many Q heads ``value`` averages (the first ``k``; TD-MPC2 averages a random pair at
+            planning, whose cost this matches; ``num_q`` averages all of them).
         episodic: learn a termination head (tasks that terminate, e.g. Gymnasium's Hopper); without it
             the model never predicts a termination (dm_control tasks only truncate).
     """
@@ -68,6 +71,7 @@ class TDMPC2ModelConfig:
     dropout: float = 0.01
     log_std_min: float = -10.0
     log_std_max: float = 2.0
+    value_heads: int = 2
     episodic: bool = False
 
     def __post_init__(self) -> None:
@@ -77,6 +81,8 @@ class TDMPC2ModelConfig:
                 raise ValueError(f"TDMPC2ModelConfig.{name} must be an int >= 1, got {v!r}")
         if self.num_q < 2:
             raise ValueError(f"TDMPC2ModelConfig.num_q must be >= 2 (TD targets take the min of two), got {self.num_q}")
+        if not 1 <= self.value_heads <= self.num_q:
+            raise ValueError(f"value_heads must be in [1, num_q={self.num_q}], got {self.value_heads}")
         if self.latent_dim % self.simnorm_dim:
             raise ValueError(f"latent_dim={self.latent_dim} must be a multiple of simnorm_dim={self.simnorm_dim}")
 
@@ -152,18 +158,20 @@ class TDMPC2Model(WorldModel):
         """The predicted reward ``[...]`` of ``z --a-->`` (``next_state`` is not needed)."""
         return self.two_hot.value(self.reward_logits(state, action))
 
-    def q_logits(self, state: torch.Tensor, action: torch.Tensor, *, target: bool = False) -> torch.Tensor:
-        """Every Q head's logits ``[Q, ..., bins]`` (``target``: the EMA target heads)."""
-        heads = self._target_Qs if target else self._Qs
-        return heads(torch.cat([state, action], dim=-1))
+    def q_logits(self, state: torch.Tensor, action: torch.Tensor, *, target: bool = False,
+                 heads: int | None = None) -> torch.Tensor:
+        """Every Q head's logits ``[Q, ..., bins]`` (``target``: the EMA target heads; ``heads=k``: the first k)."""
+        ensemble = self._target_Qs if target else self._Qs
+        return ensemble(torch.cat([state, action], dim=-1), heads)
 
-    def q_values(self, state: torch.Tensor, action: torch.Tensor, *, target: bool = False) -> torch.Tensor:
+    def q_values(self, state: torch.Tensor, action: torch.Tensor, *, target: bool = False,
+                 heads: int | None = None) -> torch.Tensor:
         """Every Q head's decoded value ``[Q, ...]``."""
-        return self.two_hot.value(self.q_logits(state, action, target=target))
+        return self.two_hot.value(self.q_logits(state, action, target=target, heads=heads))
 
     def pi(self, state: torch.Tensor, generator: torch.Generator | None = None
            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The tanh-Gaussian policy: ``(tanh μ, sample, log-prob of the sample)``, ``[..., A]``, ``[..., A]``, ``[...]``.
+        """The tanh-Gaussian policy: ``(tanh μ [..., A], sample [..., A], log-prob of the sample [...])``.
 
         The sample is reparameterised (gradients flow to the policy through it).
         """
@@ -182,9 +190,9 @@ class TDMPC2Model(WorldModel):
         return self.pi(state, generator)[1]
 
     def value(self, state: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
-        """``V(z) = mean_q Q_q(z, tanh μ(z))`` ``[...]``, the bootstrap at the planning horizon."""
+        """``V(z) = mean_q Q_q(z, tanh μ(z))`` ``[...]`` over the first ``value_heads`` heads: the bootstrap."""
         mean_action = torch.tanh(self._pi(state).chunk(2, dim=-1)[0])
-        return self.q_values(state, mean_action).mean(0)
+        return self.q_values(state, mean_action, heads=self.config.value_heads).mean(0)
 
     def termination_logits(self, state: torch.Tensor) -> torch.Tensor:
         """``z [..., L]`` -> the logit ``[...]`` that ``z`` is terminal (``episodic`` models only)."""

@@ -110,9 +110,11 @@ class QEnsemble(nn.Module):
     def _call_one(self, params: tuple[torch.Tensor, ...], x: torch.Tensor) -> torch.Tensor:
         return functional_call(self._base, dict(zip(self._names, params, strict=True)), (x,))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: int | None = None) -> torch.Tensor:
+        """``x [..., D]`` -> ``[E, ..., out]`` (``members=k``: only the first ``k`` members, ``[k, ..., out]``)."""
         self._base.train(self.training)
-        return torch.vmap(self._call_one, in_dims=(0, None), randomness="different")(tuple(self.params), x)
+        params = tuple(self.params) if members is None else tuple(p[:members] for p in self.params)
+        return torch.vmap(self._call_one, in_dims=(0, None), randomness="different")(params, x)
 
 
 # ------------------------------------------------------------------------------------------- regression

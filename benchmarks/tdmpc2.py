@@ -1,0 +1,208 @@
+"""TD-MPC2 learning benchmark on dm_control (``small`` preset, CPU): return at 20k environment steps.
+
+    python benchmarks/tdmpc2.py --task balance --seed 0            # -> results/tdmpc2_balance_s0.json
+    python benchmarks/tdmpc2.py --task reacher --seed 0 --time-limit 25   # stop after 25 min, record how far
+    python benchmarks/tdmpc2.py --report                           # merge -> results/tdmpc2.{json,md,png}
+
+Tasks and targets (issue 5), environment steps = agent steps x action repeat 2 (TD-MPC's convention):
+
+- ``balance``: ``dmc:cartpole-balance``, return >= 900 at 20k steps (TD-MPC2 at 100k: 998).
+- ``reacher``: ``dmc:reacher-easy``, return >= 500 at 20k steps (TD-MPC at 20k: 536; TD-MPC2 at 100k: 937).
+
+The published curves come from /work/shared/reference-results/tdmpc2/ (the TD-MPC2 repository's results
+folder, and TD-MPC's own curves as ``tdmpc1_*``). The "return at N steps" of a run is its last
+noise-free evaluation (``--eval-every``, ``--final-eval``), else the mean of its last two training episodes (which carry
+exploration noise). Wall time includes env steps, planning and updates; ``torch.set_num_threads(--threads)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import glob
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+REFERENCE = Path(os.environ.get("RECEDE_REFERENCE", "/work/shared/reference-results/tdmpc2"))
+
+TASKS = {
+    "balance": dict(env="dmc:cartpole-balance", ref="cartpole-balance", target=900.0),
+    "reacher": dict(env="dmc:reacher-easy", ref="reacher-easy", target=500.0),
+}
+
+
+def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
+        eval_every: int, preset: str, device: str, final_eval: int = 0) -> dict:
+    from recede.algos import TDMPC2, tdmpc2_preset
+
+    torch.set_num_threads(threads)
+    spec = TASKS[task]
+    overrides = dict(seed=seed, steps=steps, eval_every=eval_every)
+    if seed_steps is not None:
+        overrides["seed_steps"] = seed_steps
+    agent = TDMPC2(spec["env"], config=tdmpc2_preset(spec["env"], preset, **overrides), device=device)
+    start = time.perf_counter()
+    deadline = None if time_limit_min is None else start + 60 * time_limit_min
+    stopped_early = False
+    while agent.env_steps < steps:
+        # one episode at a time so that a wall-clock limit ends between episodes
+        target = min(steps, agent.env_steps + agent.episode_limit * agent.action_repeat)
+        agent.learn(target)
+        r = agent.metrics[-1]
+        print(f"[{time.perf_counter() - start:7.1f}s] {r['kind']:5s} ep {r['episode']} return {r['ret']:7.1f} "
+              f"env steps {r['env_steps']} ({r.get('agent_steps_per_s', float('nan')):.2f} agent steps/s)", flush=True)
+        # stop before an episode that would end past the limit (the last one's length predicts it)
+        if deadline is not None and time.perf_counter() + r.get("episode_s", 0.0) > deadline:
+            stopped_early = agent.env_steps < steps
+            break
+    wall = time.perf_counter() - start
+    final_evals = agent.evaluate(final_eval) if final_eval else []
+    if final_evals:
+        print(f"final evaluation ({final_eval} noise-free episodes): {final_evals}", flush=True)
+    rows = agent.metrics
+    if final_evals:
+        rows = rows + [dict(episode=rows[-1]["episode"], kind="eval", ret=float(np.mean(final_evals)), length=0,
+                            env_steps=agent.env_steps, agent_steps=agent.agent_steps)]
+    train = [r for r in rows if r["kind"] != "eval"]
+    evals = [r for r in rows if r["kind"] == "eval"]
+    mpc = [r for r in train if r["kind"] == "mpc"]
+    final = float(evals[-1]["ret"]) if evals else float(np.mean([r["ret"] for r in train[-2:]]))
+    return {
+        "task": task, "env": spec["env"], "seed": seed, "preset": preset, "steps_target": steps,
+        "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
+        "stopped_early": stopped_early, "final_return": final, "final_eval_returns": final_evals,
+        "final_return_source": "eval" if evals else "mean of last 2 training episodes",
+        "wall_s": wall, "env_steps_per_s": agent.env_steps / wall,
+        "planned_agent_steps_per_s": float(np.mean([r["agent_steps_per_s"] for r in mpc])) if mpc else None,
+        "plan_ms": float(np.nanmean([r["plan_ms"] for r in mpc])) if mpc else None,
+        "update_ms": float(np.nanmean([r["update_ms"] for r in mpc])) if mpc else None,
+        "params": agent.model.num_parameters(), "target": spec["target"],
+        "rows": [{k: v for k, v in r.items()} for r in rows],
+        "machine": {"cpu": platform.processor() or platform.machine(), "threads": threads, "torch": torch.__version__,
+                    "device": device},
+    }
+
+
+def _reference(algo: str, task: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """Mean published return against env steps over seeds, or None if the file is absent."""
+    names = {"tdmpc2": f"tdmpc2__{task}.csv", "tdmpc": f"tdmpc__{task}.csv", "tdmpc1": f"tdmpc1_{task}.csv"}
+    path = REFERENCE / names[algo]
+    if not path.is_file():
+        return None
+    by_step: dict[float, list[float]] = {}
+    with open(path) as f:
+        for row in csv.DictReader(f):
+            y = row.get("reward", row.get("return"))
+            by_step.setdefault(float(row["step"]), []).append(float(y))
+    xs = np.array(sorted(by_step))
+    return xs, np.array([np.mean(by_step[x]) for x in xs])
+
+
+def _at(ref: tuple[np.ndarray, np.ndarray] | None, step: float) -> float | None:
+    if ref is None:
+        return None
+    xs, ys = ref
+    if step < xs[0] or step > xs[-1]:
+        return None
+    return float(np.interp(step, xs, ys))
+
+
+def report() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / "tdmpc2_*_s*.json")))]
+    if not runs:
+        raise SystemExit("no results/tdmpc2_*_s*.json yet: run a task first")
+    table = []
+    fig, axes = plt.subplots(1, len(TASKS), figsize=(6 * len(TASKS), 4))
+    for ax, (task, spec) in zip(np.atleast_1d(axes), TASKS.items(), strict=True):
+        mine = [r for r in runs if r["task"] == task]
+        refs = {a: _reference(a, spec["ref"]) for a in ("tdmpc2", "tdmpc", "tdmpc1")}
+        for algo, ref in refs.items():
+            if ref is not None:
+                keep = ref[0] <= 110_000
+                ax.plot(ref[0][keep], ref[1][keep], "--", label=f"{algo} (published)")
+        for r in mine:
+            train = [x for x in r["rows"] if x["kind"] != "eval"]
+            ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=3,
+                    label=f"recede small, seed {r['seed']} (train episodes)")
+            ev = [x for x in r["rows"] if x["kind"] == "eval"]
+            if ev:
+                ax.plot([x["env_steps"] for x in ev], [x["ret"] for x in ev], "k*", ms=8)
+        ax.axhline(spec["target"], color="grey", lw=0.8, label=f"target {spec['target']:.0f} at 20k")
+        ax.set_xlim(0, 105_000)
+        ax.set_title(spec["env"])
+        ax.set_xlabel("environment steps (action repeat 2)")
+        ax.set_ylabel("episode return")
+        ax.legend(fontsize=7)
+        for r in mine:
+            table.append(dict(task=task, seed=r["seed"], env_steps=r["env_steps"], final_return=r["final_return"],
+                              source=r["final_return_source"], target=spec["target"],
+                              tdmpc2_published=_at(refs["tdmpc2"], r["env_steps"]),
+                              tdmpc1_published=_at(refs["tdmpc1"], r["env_steps"]),
+                              env_steps_per_s=r["env_steps_per_s"], plan_ms=r["plan_ms"], update_ms=r["update_ms"],
+                              wall_min=r["wall_s"] / 60, stopped_early=r["stopped_early"]))
+    fig.suptitle("TD-MPC2 (recede, small preset, CPU) beside the published curves (TD-MPC2 repository results)")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "tdmpc2.png", dpi=110)
+    (RESULTS / "tdmpc2.json").write_text(json.dumps({"runs": table}, indent=2) + "\n")
+
+    def f(x: float | None, nd: int = 1) -> str:
+        return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+    lines = ["| task | seed | env steps | return | (from) | target | TD-MPC2 published | TD-MPC published |"
+             " env steps/s | plan ms | update ms | wall min | stopped early |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for t in table:
+        lines.append(f"| {t['task']} | {t['seed']} | {t['env_steps']} | {f(t['final_return'])} | {t['source']} | "
+                     f"{f(t['target'], 0)} | {f(t['tdmpc2_published'])} | {f(t['tdmpc1_published'])} | "
+                     f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
+                     f"{f(t['wall_min'])} | {t['stopped_early']} |")
+    (RESULTS / "tdmpc2.md").write_text(
+        "# TD-MPC2, small preset, CPU\n\nPublished values interpolated at the same env steps from "
+        "the TD-MPC2 repository's results (TD-MPC's own curves for the TD-MPC column); – where the "
+        "published curve has no point there.\n\n" + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
+    print("\n".join(lines))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", choices=sorted(TASKS))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=20_000, help="environment steps (agent steps x 2)")
+    p.add_argument("--seed-steps", type=int, default=None, help="random agent steps first (default: TD-MPC2's)")
+    p.add_argument("--eval-every", type=int, default=0, help="noise-free evaluation every N env steps (0: never)")
+    p.add_argument("--final-eval", type=int, default=0, help="noise-free evaluation episodes at the end")
+    p.add_argument("--time-limit", type=float, default=None, help="stop training before an episode that would end after this many minutes")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--preset", default="small", choices=["small", "default", "debug"])
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--report", action="store_true")
+    a = p.parse_args()
+    if a.report:
+        report()
+        return
+    if a.task is None:
+        p.error("--task is required (or --report)")
+    res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
+              a.final_eval)
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / f"tdmpc2_{a.task}_s{a.seed}.json"
+    out.write_text(json.dumps(res, indent=2, default=float) + "\n")
+    print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
+
+
+if __name__ == "__main__":
+    main()

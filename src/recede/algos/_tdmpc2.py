@@ -1,0 +1,657 @@
+"""TD-MPC2 (Hansen, Su & Wang 2024): a decoder-free latent model planned with MPPI, in a data loop.
+
+The recipe composes the pieces below it and adds no search or return code::
+
+    TDMPC2Model (models) -> Objective with value bootstrap γ^H·V(z_H) (objectives)
+        -> MPPI with elites, refit std and policy-prior samples (planners) -> MPC (control)
+
+What lives here: TD-MPC2's losses (:func:`tdmpc2_losses`, :func:`td_targets`, :func:`policy_loss`), the
+update (:meth:`TDMPC2.update`) and the data loop (:meth:`TDMPC2.learn`): ``seed_steps`` agent steps of
+uniform random actions, then ``seed_steps`` updates at once, then one update per agent step. With
+``run_dir`` every step is durable (:class:`~recede.algos.RunDir`) and ``resume=True`` continues a run.
+
+Two conventions worth knowing:
+
+- **Steps.** ``steps`` and ``env_steps`` count environment (physics-control) steps, i.e. agent steps times
+  the env's ``action_repeat`` (2 for ``dmc:*``), as TD-MPC's published curves do; ``agent_steps`` is
+  logged beside them.
+- **Temperature.** Our MPPI weighs ``exp(R / temperature)``; TD-MPC2's ``temperature=0.5`` multiplies the
+  advantage, so the same search is ``temperature=2.0`` here.
+
+TD-MPC2 executes one elite sampled by its weight plus ``std``-scaled exploration noise; the spine's MPPI
+returns the weighted mean and the refit ``std``, so the recipe executes ``mean + std·ε`` (training) or the
+mean (evaluation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from recede._io import load_checkpoint, save_checkpoint
+from recede.algos._run import RunDir, register_recipe
+from recede.control import MPC
+from recede.data import ReplayBuffer
+from recede.envs import make as make_env
+from recede.models._tdmpc2 import TDMPC2_SIZES, TDMPC2Model, TDMPC2ModelConfig
+from recede.planners import MPPI
+
+__all__ = ["TDMPC2", "TDMPC2Config", "tdmpc2_preset", "td_targets", "tdmpc2_losses", "policy_loss",
+           "RunningScale", "TDMPC2_PRESETS", "heuristic_discount", "tdmpc2_planner"]
+
+
+@dataclass(frozen=True)
+class TDMPC2Config:
+    """Every setting of a TD-MPC2 run (kept in the run's ``config.json``); defaults are the paper's.
+
+    Attributes:
+        env: the ``recede.envs`` name of the task (``"dmc:cartpole-balance"``).
+        seed: seeds env resets, random actions, initialisation, batches and planning noise.
+        size: model size, a key of ``recede.models.TDMPC2_SIZES`` (``"small"`` ~1M, ``"default"`` ~5M).
+        steps: environment steps to train for (agent steps × action repeat).
+        seed_steps: agent steps of random actions before the first update (``None``: max(1000, 5 episodes)).
+        max_episode_steps: cut episodes to this many agent steps (``None``: the env's own limit).
+        episodic: learn a termination head (``None``: no for ``dmc:*`` tasks, yes otherwise).
+        batch_size: sequences per update.
+        horizon: ``H``, both the unrolled training horizon and the planning horizon.
+        lr: Adam learning rate (the encoder's is ``lr * enc_lr_scale``).
+        enc_lr_scale: scale of the encoder's learning rate.
+        grad_clip_norm: max gradient norm of the model and of the policy update.
+        rho: ``ρ``, the per-step weight ``ρ^t`` of the losses over the unrolled horizon.
+        consistency_coef, reward_coef, value_coef, termination_coef: weights of the model loss terms.
+        entropy_coef: weight of the policy's entropy bonus.
+        tau: EMA rate of the target Q heads (and of the Q scale of the policy loss).
+        discount: ``γ`` (``None``: TD-MPC2's heuristic from the episode length, see :func:`heuristic_discount`).
+        samples, policy_samples, elites, iterations: MPPI's budget (TD-MPC2: 512, 24, 64, 6).
+        temperature: MPPI's ``λ`` (weights ``∝ exp(R/λ)``): TD-MPC2's 0.5 multiplier is 2.0 here.
+        std_min, std_max: clamp of MPPI's refit std; a fresh step starts at ``std_max``.
+        explore: add ``std``-scaled Gaussian noise to executed actions while training.
+        eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
+        eval_episodes: episodes per evaluation.
+        compile: ``torch.compile`` the planning rollout and the update (GPU; the first calls pay compile time).
+        checkpoint_every: write ``checkpoints/latest`` every this many episodes (1: after each).
+    """
+
+    env: str
+    seed: int = 0
+    size: str = "default"
+    steps: int = 100_000
+    seed_steps: int | None = None
+    max_episode_steps: int | None = None
+    episodic: bool | None = None
+    batch_size: int = 256
+    horizon: int = 3
+    lr: float = 3e-4
+    enc_lr_scale: float = 0.3
+    grad_clip_norm: float = 20.0
+    rho: float = 0.5
+    consistency_coef: float = 20.0
+    reward_coef: float = 0.1
+    value_coef: float = 0.1
+    termination_coef: float = 1.0
+    entropy_coef: float = 1e-4
+    tau: float = 0.01
+    discount: float | None = None
+    samples: int = 512
+    policy_samples: int = 24
+    elites: int = 64
+    iterations: int = 6
+    temperature: float = 2.0
+    std_min: float = 0.05
+    std_max: float = 2.0
+    explore: bool = True
+    eval_every: int = 0
+    eval_episodes: int = 1
+    compile: bool = False
+    checkpoint_every: int = 1
+
+    def __post_init__(self) -> None:
+        if self.size not in TDMPC2_SIZES:
+            raise ValueError(f"size must be one of {', '.join(TDMPC2_SIZES)}, got {self.size!r}")
+        for name in ("steps", "batch_size", "horizon", "samples", "elites", "iterations", "checkpoint_every",
+                     "eval_episodes"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        if not 0 <= self.policy_samples < self.samples:
+            raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
+        if not 0 < self.rho <= 1:
+            raise ValueError(f"rho must be in (0, 1], got {self.rho}")
+
+    def replace(self, **changes: Any) -> TDMPC2Config:
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown TD-MPC2 settings {sorted(unknown)}; valid: "
+                             f"{', '.join(f.name for f in dataclasses.fields(self))}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# "small" is sized for 2 CPU cores (benchmarks/tdmpc2.py); "debug" for tests and smoke runs.
+TDMPC2_PRESETS: dict[str, dict[str, Any]] = {
+    "default": dict(size="default"),
+    "small": dict(size="small", steps=20_000),
+    "debug": dict(size="debug", steps=400, seed_steps=60, batch_size=16, samples=32, policy_samples=4, elites=8,
+                  iterations=2, max_episode_steps=50),
+}
+
+
+def tdmpc2_preset(env: str, preset: str = "small", **overrides: Any) -> TDMPC2Config:
+    """The :class:`TDMPC2Config` of ``preset`` (``"default"``, ``"small"``, ``"debug"``) for ``env``."""
+    if preset not in TDMPC2_PRESETS:
+        raise ValueError(f"unknown TD-MPC2 preset {preset!r}; valid: {', '.join(TDMPC2_PRESETS)}")
+    return TDMPC2Config(env=env, **TDMPC2_PRESETS[preset]).replace(**overrides)
+
+
+def tdmpc2_planner(config: TDMPC2Config, action_dim: int) -> MPPI:
+    """TD-MPC2's search as the spine's MPPI: elites, refit std in ``[std_min, std_max]`` starting at
+    ``std_max`` each step, ``policy_samples`` of the ``samples`` from the policy prior, actions in ``[-1, 1]``."""
+    c = config
+    return MPPI(horizon=c.horizon, samples=c.samples, iterations=c.iterations, temperature=c.temperature,
+                noise_std=c.std_max, action_low=-1.0, action_high=1.0, action_dim=action_dim, elites=c.elites,
+                update_std=True, std_min=c.std_min, std_max=c.std_max, policy_samples=c.policy_samples, seed=c.seed)
+
+
+def heuristic_discount(episode_length: int, *, denom: float = 5.0, low: float = 0.95, high: float = 0.995) -> float:
+    """TD-MPC2's discount from the episode length ``T``: ``clip((T/5 − 1)/(T/5), 0.95, 0.995)`` (0.99 at T=500)."""
+    frac = episode_length / denom
+    return float(min(max((frac - 1) / frac, low), high))
+
+
+# ------------------------------------------------------------------------------------------------ losses
+def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor,
+               discount: float) -> torch.Tensor:
+    """``r + γ·(1 − terminated)·V(s')``, all ``[...]``.
+
+    Gymnasium's contract: after ``terminated`` there is no future, so the bootstrap is dropped; a
+    ``truncated`` step (time limit) still has one, and its next observation is the real one, so it keeps
+    the bootstrap. Truncation therefore never reaches this function.
+    """
+    return reward + discount * (1.0 - terminated.to(reward.dtype)) * next_value
+
+
+def _two_random(values: torch.Tensor, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two distinct heads of ``values [Q, ...]``, chosen at random."""
+    where = generator.device if generator is not None else values.device
+    idx = torch.randperm(values.shape[0], generator=generator, device=where)[:2].to(values.device)
+    return values[idx[0]], values[idx[1]]
+
+
+class RunningScale:
+    """TD-MPC2's scale of Q in the policy loss: an EMA (rate ``tau``) of the 5–95 percentile range."""
+
+    def __init__(self, tau: float = 0.01, *, device: torch.device | str = "cpu") -> None:
+        self.tau = tau
+        self.value = torch.ones((), device=device)
+
+    def update(self, x: torch.Tensor) -> None:
+        q = torch.quantile(x.detach().reshape(-1).float(), torch.tensor([0.05, 0.95], device=x.device))
+        self.value.lerp_((q[1] - q[0]).to(self.value), self.tau)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return x / self.value.clamp_min(1e-6)
+
+
+def tdmpc2_losses(model: TDMPC2Model, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
+                  terminated: torch.Tensor, *, discount: float, rho: float, consistency_coef: float,
+                  reward_coef: float, value_coef: float, termination_coef: float,
+                  generator: torch.Generator | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+    """TD-MPC2's model loss on sequences ``obs [T+1, B, O]``, ``action [T, B, A]``, ``reward``/``terminated [T, B]``.
+
+    Returns ``(loss, zs, info)``: ``zs [T+1, B, L]`` the unrolled latents (for the policy update); ``info``
+    holds the detached loss terms and ``td_targets [T, B]``.
+    Terms, each weighted ``ρ^t`` and averaged over the horizon: latent consistency (MSE of the unrolled
+    latent against the encoded next observation), reward cross-entropy, and every Q head's cross-entropy
+    against ``r + γ(1 − terminated)·min(two random target Qs)(z', π(z'))``.
+    """
+    T = action.shape[0]
+    with torch.no_grad():
+        next_z = model.encode(obs[1:])
+        next_a = model.policy(next_z, generator)
+        q1, q2 = _two_random(model.q_values(next_z, next_a, target=True), generator)
+        targets = td_targets(reward, terminated, torch.minimum(q1, q2), discount)
+    w = rho ** torch.arange(T, device=obs.device, dtype=torch.float32)  # [T]
+    z = model.encode(obs[0])
+    zs = [z]
+    consistency = obs.new_zeros(())
+    for t in range(T):
+        z = model.step(z, action[t])
+        consistency = consistency + F.mse_loss(z, next_z[t]) * w[t]
+        zs.append(z)
+    zs_t = torch.stack(zs)  # [T+1, B, L]
+    reward_ce = model.two_hot.cross_entropy(model.reward_logits(zs_t[:-1], action), reward)  # [T, B]
+    value_ce = model.two_hot.cross_entropy(model.q_logits(zs_t[:-1], action),
+                                           targets.unsqueeze(0).expand(model.config.num_q, -1, -1))  # [Q, T, B]
+    reward_loss = (reward_ce.mean(1) * w).sum() / T
+    value_loss = (value_ce.mean((0, 2)) * w).sum() / T  # mean over heads = TD-MPC2's sum / num_q
+    consistency = consistency / T
+    loss = consistency_coef * consistency + reward_coef * reward_loss + value_coef * value_loss
+    info = {"consistency_loss": consistency.detach(), "reward_loss": reward_loss.detach(),
+            "value_loss": value_loss.detach(), "td_targets": targets}
+    if model.config.episodic:
+        term = F.binary_cross_entropy_with_logits(model.termination_logits(zs_t[1:]), terminated.float(),
+                                                  reduction="none")  # [T, B]
+        term_loss = (term.mean(1) * w).sum() / T
+        loss = loss + termination_coef * term_loss
+        info["termination_loss"] = term_loss.detach()
+    return loss, zs_t, info
+
+
+def policy_loss(model: TDMPC2Model, zs: torch.Tensor, scale: RunningScale, *, rho: float, entropy_coef: float,
+                generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """TD-MPC2's policy loss on detached latents ``zs [T+1, B, L]``: maximise scaled Q + entropy, ``ρ^t``-weighted.
+
+    ``Q`` is the mean of two random heads at a reparameterised sample; its scale is the running 5–95
+    percentile range (updated here), so the entropy weight means the same on every task.
+    """
+    _, a, log_prob = model.pi(zs, generator)
+    q1, q2 = _two_random(model.q_values(zs, a), generator)
+    q = (q1 + q2) / 2  # [T+1, B]
+    scale.update(q[0])
+    q = scale(q)
+    w = rho ** torch.arange(zs.shape[0], device=zs.device, dtype=torch.float32)
+    loss = ((entropy_coef * log_prob - q).mean(1) * w).mean()
+    return loss, {"pi_loss": loss.detach(), "pi_entropy": -log_prob.detach().mean(), "q_scale": scale.value.clone()}
+
+
+# ------------------------------------------------------------------------------------------------ agent
+def _flatten_optimizer(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    sd = opt.state_dict()
+    tensors, meta = {}, {"param_groups": sd["param_groups"], "state": {}}
+    for idx, st in sd["state"].items():
+        meta["state"][str(idx)] = []
+        for k, v in st.items():
+            tensors[f"{prefix}.{idx}.{k}"] = torch.as_tensor(v)
+            meta["state"][str(idx)].append(k)
+    return tensors, meta
+
+
+def _restore_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    state = {int(i): {k: tensors[f"{prefix}.{i}.{k}"] for k in keys} for i, keys in meta["state"].items()}
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+class TDMPC2:
+    """The TD-MPC2 agent and its training loop (``TDMPC2("dmc:cartpole-balance").learn()``).
+
+    Args:
+        env: a ``recede.envs`` name or a Gymnasium env (actions in ``[-1, 1]``).
+        config: a :class:`TDMPC2Config` (default: the ``"small"`` preset of the env).
+        run_dir: where to keep the run; ``None``: memory only.
+        resume: continue the run in ``run_dir`` (its ``config.json`` wins over ``config``).
+        tensorboard: also log to ``run_dir/tb``.
+        device: where the model lives and planning runs (``"cpu"``, ``"cuda"``, ...).
+        **overrides: settings replacing the config's.
+    """
+
+    def __init__(self, env: str | Any, *, config: TDMPC2Config | None = None, run_dir: str | os.PathLike | None = None,
+                 resume: bool = False, tensorboard: bool = True, device: torch.device | str = "cpu",
+                 **overrides: Any) -> None:
+        if isinstance(env, str):
+            env_name, self.env = env, None
+        else:
+            env_name = getattr(getattr(env, "spec", None), "id", None) or (config.env if config else None)
+            if env_name is None:
+                raise ValueError("TDMPC2: pass a recede.envs name, or a config naming the env")
+            self.env = env
+        self.run: RunDir | None = None
+        if run_dir is not None:
+            self.run = RunDir(run_dir, resume=resume, tensorboard=tensorboard)
+            if resume:
+                saved = self.run.read_config()
+                if saved.get("algo") != "tdmpc2":
+                    raise ValueError(f"--resume: {run_dir} is a {saved.get('algo')!r} run, not a TD-MPC2 run")
+                config = TDMPC2Config(**saved["tdmpc2"])
+        config = config or tdmpc2_preset(env_name)
+        if config.env != env_name:
+            config = config.replace(env=env_name)
+        self.config = c = config.replace(**overrides) if overrides else config
+        if self.env is None:
+            self.env = make_env(env_name)
+        self.device = torch.device(device)
+        space = self.env.action_space
+        if not (np.allclose(space.low, -1) and np.allclose(space.high, 1)):
+            raise ValueError(f"TDMPC2 needs actions in [-1, 1]; {env_name} has [{space.low}, {space.high}] "
+                             f"(wrap it with gymnasium.wrappers.RescaleAction)")
+        self.obs_dim = int(np.prod(self.env.observation_space.shape))
+        self.action_dim = int(np.prod(space.shape))
+        self.action_repeat = int(getattr(self.env.unwrapped, "action_repeat", 1))
+        self.episode_limit = int(c.max_episode_steps or getattr(self.env.unwrapped, "max_episode_steps", None)
+                                 or getattr(getattr(self.env, "spec", None), "max_episode_steps", None) or 1000)
+        self.discount = c.discount if c.discount is not None else heuristic_discount(self.episode_limit)
+        self.seed_steps = c.seed_steps if c.seed_steps is not None else max(1000, 5 * self.episode_limit)
+        episodic = c.episodic if c.episodic is not None else not env_name.startswith("dmc:")
+        self.model_config = TDMPC2ModelConfig(obs_dim=self.obs_dim, action_dim=self.action_dim, episodic=episodic,
+                                              **TDMPC2_SIZES[c.size])
+        self.model = TDMPC2Model(self.model_config, device=self.device, seed=c.seed)
+        self.model.eval()
+        self.planner = tdmpc2_planner(c, self.action_dim)
+        self.mpc = MPC(self.model, self.planner, discount=self.discount, compile=c.compile, device=self.device)
+        self.optim = torch.optim.Adam([
+            {"params": self.model.encoder_parameters(), "lr": c.lr * c.enc_lr_scale},
+            {"params": self.model.model_parameters(), "lr": c.lr},
+        ], lr=c.lr)
+        self.pi_optim = torch.optim.Adam(self.model.policy_parameters(), lr=c.lr, eps=1e-5)
+        self.scale = RunningScale(c.tau, device=self.device)
+        self.updates = 0
+        self._gen = torch.Generator(device=self.device)
+        self._gen.manual_seed(c.seed + 17)
+        self._noise = torch.Generator(device=self.device)
+        self._losses = self._compiled_losses() if c.compile else tdmpc2_losses
+        self.buffer = ReplayBuffer(None if self.run is None else self.run.replay_dir)
+        self._rows: list[dict[str, Any]] = []
+        if self.run is not None:
+            if resume:
+                self._restore_run()
+            else:
+                self.run.write_config({"algo": "tdmpc2", "env": env_name, "tdmpc2": c.to_dict(),
+                                       "model": self.model_config.to_dict(), "discount": self.discount,
+                                       "seed_steps": self.seed_steps, "device": str(self.device)})
+        self.reset()
+
+    def _compiled_losses(self) -> Callable[..., Any]:
+        return torch.compile(tdmpc2_losses)
+
+    # ------------------------------------------------------------------------------------ acting
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the warm start; restart planning and exploration noise from ``seed`` (default: the config's)."""
+        seed = self.config.seed if seed is None else int(seed)
+        self.mpc.reset()
+        self.planner.reseed(seed)
+        self._noise.manual_seed(seed + 1)
+
+    @torch.no_grad()
+    def act(self, obs: Any, *, explore: bool = False) -> np.ndarray:
+        """The MPC action ``[A]`` for one observation (``explore``: plus the planner's std times noise)."""
+        result = self.mpc.plan(np.asarray(obs, dtype=np.float32))
+        action = result.action[0]
+        if explore:
+            std = result.plan.state.std[0, 0]
+            noise = torch.randn(action.shape, generator=self._noise, device=action.device, dtype=action.dtype)
+            action = (action + std * noise).clamp(-1, 1)
+        return action.cpu().numpy().astype(np.float32)
+
+    # ------------------------------------------------------------------------------------ training
+    @property
+    def agent_steps(self) -> int:
+        return self.buffer.num_transitions
+
+    @property
+    def env_steps(self) -> int:
+        return self.agent_steps * self.action_repeat
+
+    def _batch(self) -> tuple[torch.Tensor, ...]:
+        c = self.config
+        rng = np.random.default_rng([c.seed, self.updates])
+        seq = self.buffer.sample_sequences(c.batch_size, c.horizon, rng=rng)
+        dev = self.device
+
+        def t(x: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+            return torch.as_tensor(np.swapaxes(x, 0, 1), dtype=dtype).to(dev)  # time first
+
+        return t(seq.obs.reshape(*seq.obs.shape[:2], -1)), t(seq.action), t(seq.reward), t(seq.terminated)
+
+    def update(self) -> dict[str, float]:
+        """One TD-MPC2 update: model (consistency, reward, value[, termination]), then policy, then EMA."""
+        c = self.config
+        obs, action, reward, terminated = self._batch()
+        devices = [self.device] if self.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):
+            # dropout draws from torch's global generator: seed it per update (and leave it as it was)
+            torch.manual_seed(c.seed * 1_000_003 + self.updates)
+            return self._update(obs, action, reward, terminated)
+
+    def _update(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
+                terminated: torch.Tensor) -> dict[str, float]:
+        c, m = self.config, self.model
+        m.train()
+        loss, zs, info = self._losses(m, obs, action, reward, terminated, discount=self.discount, rho=c.rho,
+                                      consistency_coef=c.consistency_coef, reward_coef=c.reward_coef,
+                                      value_coef=c.value_coef, termination_coef=c.termination_coef,
+                                      generator=self._gen)
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(m.encoder_parameters() + m.model_parameters(), c.grad_clip_norm)
+        self.optim.step()
+        q_params = list(m._Qs.parameters())
+        for p in q_params:
+            p.requires_grad_(False)  # the policy loss moves only the policy
+        try:
+            pi_loss, pi_info = policy_loss(m, zs.detach(), self.scale, rho=c.rho, entropy_coef=c.entropy_coef,
+                                           generator=self._gen)
+            self.pi_optim.zero_grad(set_to_none=True)
+            pi_loss.backward()
+            torch.nn.utils.clip_grad_norm_(m.policy_parameters(), c.grad_clip_norm)
+            self.pi_optim.step()
+        finally:
+            for p in q_params:
+                p.requires_grad_(True)
+        m.update_targets(c.tau)
+        m.eval()
+        self.updates += 1
+        out = {k: float(v.mean()) for k, v in {**info, **pi_info}.items()}
+        out.update(loss=float(loss.detach()), grad_norm=float(grad_norm))
+        return out
+
+    def learn(self, steps: int | None = None, *, callback: Callable[[dict[str, Any]], None] | None = None
+              ) -> list[dict[str, Any]]:
+        """Train until ``steps`` environment steps in total (default: the config's ``steps``).
+
+        ``callback(event)`` receives ``{"event": "step" | "pretrain" | "episode" | "eval", ...}`` dicts.
+        Returns the metric rows so far (one per episode, evaluations as ``kind="eval"`` rows).
+        """
+        steps = self.config.steps if steps is None else int(steps)
+        while self.env_steps < steps:
+            row = self._episode(steps, callback)
+            self._log(row)
+            if callback is not None:
+                callback({"event": "episode", **row})
+            c = self.config
+            if c.eval_every and (self.env_steps // c.eval_every) > getattr(self, "_evals_done", 0) and \
+                    self.updates > 0:
+                self._evals_done = self.env_steps // c.eval_every
+                ev = self.evaluate(c.eval_episodes)
+                erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(ev)), length=0,
+                            env_steps=self.env_steps, agent_steps=self.agent_steps)
+                self._log(erow)
+                if callback is not None:
+                    callback({"event": "eval", **erow})
+            if self.run is not None and (self._episodes_done() % c.checkpoint_every == 0 or self.env_steps >= steps):
+                self._checkpoint()
+                self._plot()
+        return self.metrics
+
+    def _log(self, row: dict[str, Any]) -> None:
+        if self.run is not None:
+            self.run.log(row, step=int(row["env_steps"]))
+        else:
+            self._rows.append(row)
+
+    @property
+    def metrics(self) -> list[dict[str, Any]]:
+        return list(self.run.rows) if self.run is not None else list(self._rows)
+
+    def _episodes_done(self) -> int:
+        return sum(1 for e in self.buffer if not e.info.get("interrupted"))
+
+    def _episode(self, steps: int, callback: Callable | None) -> dict[str, Any]:
+        c = self.config
+        index = self._episodes_done()
+        draw = len(self.buffer)
+        obs, _ = self.env.reset(seed=c.seed * 100_003 + draw)
+        rng = np.random.default_rng([c.seed, draw])
+        self.reset(c.seed * 1_000 + draw)
+        kind = "seed" if self.agent_steps < self.seed_steps else "mpc"
+        writer = self.buffer.start_episode(obs, info={"kind": kind, "episode": index})
+        total, t, done = 0.0, 0, False
+        start = time.perf_counter()
+        plan_s = update_s = 0.0
+        losses: dict[str, list[float]] = {}
+        while not done and t < self.episode_limit:
+            in_seed = self.agent_steps + t < self.seed_steps
+            if in_seed:
+                action = rng.uniform(-1, 1, size=self.action_dim).astype(np.float32)
+            else:
+                t0 = time.perf_counter()
+                action = self.act(obs, explore=c.explore)
+                plan_s += time.perf_counter() - t0
+            obs, reward, terminated, truncated, _ = self.env.step(action)
+            t += 1
+            out_of_budget = (self.agent_steps + t) * self.action_repeat >= steps
+            truncated = bool(truncated) or t >= self.episode_limit or out_of_budget
+            writer.add(action, float(reward), obs, bool(terminated), truncated, flush=self.run is not None)
+            total += float(reward)
+            done = bool(terminated) or truncated
+            # the buffer holds finished episodes only: the one being collected joins at its end, so with
+            # seed_steps shorter than an episode the pre-training waits for the first episode to finish
+            n_updates = 0
+            if self.agent_steps + t >= self.seed_steps and self.buffer.num_transitions > 0:
+                n_updates = self.seed_steps if self.updates == 0 else 1
+            if n_updates and self._trainable():
+                t0 = time.perf_counter()
+                if n_updates > 1 and callback is not None:
+                    callback({"event": "pretrain", "updates": n_updates})
+                for _ in range(n_updates):
+                    for k, v in self.update().items():
+                        losses.setdefault(k, []).append(v)
+                update_s += time.perf_counter() - t0
+            if callback is not None:
+                callback({"event": "step", "episode": index, "t": t, "return": total,
+                          "env_steps": (self.agent_steps + t) * self.action_repeat})
+            if out_of_budget:
+                break
+        writer.finish()
+        wall = time.perf_counter() - start
+        row = dict(episode=index, kind=kind, ret=total, length=t, env_steps=self.env_steps,
+                   agent_steps=self.agent_steps, updates=self.updates,
+                   plan_ms=1000 * plan_s / t if kind == "mpc" and t else float("nan"),
+                   update_ms=1000 * update_s / max(len(losses.get("loss", [])), 1) if losses else float("nan"),
+                   agent_steps_per_s=t / wall if wall > 0 else float("nan"), episode_s=wall)
+        row.update({k: float(np.mean(v)) for k, v in losses.items()})
+        return row
+
+    def _trainable(self) -> bool:
+        return any(len(e) >= self.config.horizon for e in self.buffer)
+
+    @torch.no_grad()
+    def evaluate(self, episodes: int = 1, *, seed: int = 1_000_000) -> list[float]:
+        """Returns of ``episodes`` noise-free MPC episodes on a fresh copy of the env (seeds ``seed + i``)."""
+        rets = []
+        env = make_env(self.config.env) if isinstance(self.config.env, str) else self.env
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            self.reset(seed + i)
+            total, t, done = 0.0, 0, False
+            while not done and t < self.episode_limit:
+                obs, r, term, trunc, _ = env.step(self.act(obs))
+                total += float(r)
+                t += 1
+                done = term or trunc
+            rets.append(total)
+        self.reset()
+        return rets
+
+    # ------------------------------------------------------------------------------------ persistence
+    def _tensors_and_state(self, with_optim: bool) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
+        state: dict[str, Any] = {"algo": "tdmpc2", "config": self.config.to_dict(),
+                                 "model": self.model_config.to_dict(), "updates": self.updates,
+                                 "agent_steps": self.agent_steps, "env_steps": self.env_steps,
+                                 "q_scale": float(self.scale.value), "discount": self.discount}
+        if with_optim:
+            for prefix, opt in (("optim", self.optim), ("pi_optim", self.pi_optim)):
+                t, meta = _flatten_optimizer(prefix, opt)
+                tensors.update(t)
+                state[prefix] = meta
+            tensors["rng.gen"] = self._gen.get_state()
+            state["evals_done"] = getattr(self, "_evals_done", 0)
+        return tensors, state
+
+    def _checkpoint(self) -> None:
+        assert self.run is not None
+        tensors, state = self._tensors_and_state(with_optim=True)
+        self.run.save_checkpoint(tensors, state)
+
+    def _load_tensors(self, tensors: dict[str, torch.Tensor], state: dict[str, Any], with_optim: bool) -> None:
+        self.model.load_state_dict({k[6:]: v.to(self.device) for k, v in tensors.items() if k.startswith("model.")})
+        self.updates = int(state.get("updates", 0))
+        self.scale.value.fill_(float(state.get("q_scale", 1.0)))
+        if with_optim and "optim" in state:
+            _restore_optimizer("optim", self.optim, tensors, state["optim"])
+            _restore_optimizer("pi_optim", self.pi_optim, tensors, state["pi_optim"])
+            self._gen.set_state(tensors["rng.gen"].to(torch.uint8).cpu())
+            self._evals_done = int(state.get("evals_done", 0))
+
+    def _restore_run(self) -> None:
+        assert self.run is not None
+        rows: list[dict[str, Any]] = []
+        if self.run.has_checkpoint():
+            tensors, state = self.run.load_checkpoint()
+            self._load_tensors(tensors, state, with_optim=True)
+            rows = list(state.get("metrics_rows", []))
+        self.run.set_rows(rows)
+
+    def _plot(self) -> None:
+        assert self.run is not None
+        from recede.algos._plots import plot_learning_curve
+
+        train = [r for r in self.run.rows if r.get("kind") != "eval"]
+        plot_learning_curve(self.run.plots_dir / "learning_curve.png", train, title=f"TD-MPC2 on {self.config.env}")
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the agent (weights as safetensors, settings as JSON) to folder ``path``."""
+        tensors, state = self._tensors_and_state(with_optim=False)
+        return save_checkpoint(path, tensors, state)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, env: Any = None, device: torch.device | str = "cpu") -> TDMPC2:
+        """Rebuild an agent saved with :meth:`save`, or the latest checkpoint of a run directory.
+
+        The agent plans exactly as the saved one did after ``reset()``.
+        """
+        path = Path(path)
+        if (path / "config.json").is_file():
+            path = path / "checkpoints" / "latest"
+        tensors, state = load_checkpoint(path)
+        if state.get("algo") != "tdmpc2":
+            raise ValueError(f"{path} is not a TD-MPC2 checkpoint (algo={state.get('algo')!r})")
+        config = TDMPC2Config(**state["config"])
+        agent = cls(env if env is not None else config.env, config=config, device=device)
+        agent._load_tensors(tensors, state, with_optim=False)
+        agent.reset()
+        return agent
+
+    def close(self) -> None:
+        if self.run is not None:
+            self.run.close()
+
+
+def _load_run(path: str | os.PathLike, **kwargs: Any) -> TDMPC2:
+    return TDMPC2.load(path, **kwargs)
+
+
+register_recipe("tdmpc2", _load_run)
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Final and best training return, last evaluation, env steps."""
+    train = [r for r in rows if r.get("kind") != "eval"]
+    evals = [r for r in rows if r.get("kind") == "eval"]
+    rets = [float(r["ret"]) for r in train]
+    return {"episodes": len(train), "final_return": rets[-1] if rets else math.nan,
+            "best_return": max(rets) if rets else math.nan,
+            "eval_return": float(evals[-1]["ret"]) if evals else math.nan,
+            "env_steps": int(rows[-1]["env_steps"]) if rows else 0}

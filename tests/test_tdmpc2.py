@@ -1,0 +1,254 @@
+"""TD-MPC2: its layers, its losses' Gymnasium semantics, planning with the policy prior, persistence, learning."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from recede.algos import TDMPC2, TDMPC2Config, td_targets, tdmpc2_losses, tdmpc2_planner, tdmpc2_preset
+from recede.control import MPC
+from recede.data import Episode, ReplayBuffer
+from recede.models import TDMPC2_SIZES, QEnsemble, SimNorm, TDMPC2Model, TDMPC2ModelConfig, TwoHot, WorldModel
+from recede.models._tdmpc2_layers import mlp
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # tiny models: one intra-op thread is faster on a shared machine, and reductions are reproducible
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def debug_model(obs_dim: int = 5, action_dim: int = 2, **kw) -> TDMPC2Model:
+    return TDMPC2Model(TDMPC2ModelConfig(obs_dim=obs_dim, action_dim=action_dim, **{**TDMPC2_SIZES["debug"], **kw}))
+
+
+# ---------------------------------------------------------------------------------------------- layers
+def test_simnorm_output_lies_on_simplices():
+    x = torch.randn(4, 3, 32) * 10
+    y = SimNorm(8)(x)
+    groups = y.reshape(4, 3, 4, 8)
+    assert (groups >= 0).all()
+    torch.testing.assert_close(groups.sum(-1), torch.ones(4, 3, 4))
+
+
+def test_model_latents_lie_on_simplices():
+    m = debug_model()
+    z = m.encode(torch.randn(7, 5))
+    z2 = m.step(z, torch.rand(7, 2) * 2 - 1)
+    for latent in (z, z2):
+        g = latent.reshape(7, -1, m.config.simnorm_dim)
+        assert (g >= 0).all()
+        torch.testing.assert_close(g.sum(-1), torch.ones(g.shape[:2]))
+
+
+def test_simnorm_rejects_bad_width():
+    with pytest.raises(ValueError, match="multiple"):
+        SimNorm(8)(torch.randn(3, 12))
+
+
+@pytest.mark.parametrize("bins,vmin,vmax", [(101, -10.0, 10.0), (21, -3.0, 5.0)])
+def test_two_hot_round_trips(bins, vmin, vmax):
+    th = TwoHot(bins, vmin, vmax)
+    lo, hi = -np.expm1(-vmin), np.expm1(vmax)  # the range of symexp over the bins
+    y = torch.cat([torch.linspace(float(lo), float(hi), 301, dtype=torch.float64),
+                   torch.tensor([0.0, 1e-4, -2.5, 37.0], dtype=torch.float64).clamp(float(lo), float(hi))])
+    p = th.encode(y.reshape(-1, 5))
+    assert p.shape == (len(y) // 5, 5, bins)
+    torch.testing.assert_close(p.sum(-1), torch.ones(p.shape[:-1], dtype=torch.float64))
+    assert ((p > 0).sum(-1) <= 2).all()  # two-hot
+    torch.testing.assert_close(th.decode(p).reshape(-1), y, rtol=1e-9, atol=1e-9)
+    # logits whose softmax is the two-hot distribution decode to the same value
+    torch.testing.assert_close(th.value(torch.log(p + 1e-30)).reshape(-1), y, rtol=1e-6, atol=1e-6)
+
+
+def test_two_hot_clamps_out_of_range_targets():
+    th = TwoHot(11, -1.0, 1.0)
+    p = th.encode(torch.tensor([1e6, -1e6]))
+    assert p[0, -1] == 1 and p[1, 0] == 1
+
+
+def test_q_ensemble_vmap_matches_each_member():
+    torch.manual_seed(0)
+    members = [mlp(6, [16, 16], 4) for _ in range(3)]
+    ens = QEnsemble(members).eval()
+    x = torch.randn(2, 5, 6)
+    out = ens(x)
+    assert out.shape == (3, 2, 5, 4)
+    for i, m in enumerate(members):
+        torch.testing.assert_close(out[i], m.eval()(x))
+    torch.testing.assert_close(ens(x, 2), out[:2])
+
+
+def test_model_protocol_shapes_and_value():
+    m = debug_model().eval()
+    assert isinstance(m, WorldModel) and m.terminated is None
+    z = m.encode(torch.randn(3, 4, 1, 5))
+    a = torch.rand(3, 4, 1, 2) * 2 - 1
+    assert m.step(z, a).shape == z.shape
+    assert m.reward(z, a, None).shape == (3, 4, 1)
+    assert m.value(z).shape == (3, 4, 1)
+    g = torch.Generator().manual_seed(0)
+    pa = m.policy(z, g)
+    assert pa.shape == (3, 4, 1, 2) and pa.abs().max() <= 1
+    assert debug_model(episodic=True).terminated is not None
+
+
+# ---------------------------------------------------------------------------------------------- targets
+def test_td_targets_terminated_drops_bootstrap_truncated_keeps_it():
+    r = torch.tensor([1.0, 1.0])
+    v = torch.tensor([10.0, 10.0])
+    terminated = torch.tensor([True, False])  # row 1: a truncated (time-limit) step, not terminated
+    torch.testing.assert_close(td_targets(r, terminated, v, 0.9), torch.tensor([1.0, 10.0]))
+
+
+def test_replay_keeps_truncated_apart_from_terminated():
+    buf = ReplayBuffer()
+    o = np.zeros((4, 5), np.float32)
+    buf.add(Episode(o, np.zeros((3, 2), np.float32), np.ones(3, np.float32), np.array([0, 0, 0], bool),
+                    np.array([0, 0, 1], bool)))
+    seq = buf.sample_sequences(4, 3, rng=np.random.default_rng(0))
+    assert not seq.terminated.any()  # a truncated end is not a termination: the bootstrap stays
+
+
+def test_losses_bootstrap_from_targets_only_where_not_terminated(monkeypatch):
+    m = debug_model()
+    T, B = 3, 4
+    obs = torch.randn(T + 1, B, 5)
+    action = torch.rand(T, B, 2) * 2 - 1
+    reward = torch.rand(T, B)
+    terminated = torch.zeros(T, B, dtype=torch.bool)
+    terminated[-1, :2] = True  # rows 0, 1 end in a termination; rows 2, 3 are truncated there
+    real = m.q_values
+
+    def fake_q(z, a, *, target=False, heads=None):
+        out = real(z, a, target=target, heads=heads)
+        return torch.full_like(out, 5.0) if target else out
+
+    monkeypatch.setattr(m, "q_values", fake_q)
+    _, zs, info = tdmpc2_losses(m, obs, action, reward, terminated, discount=0.9, rho=0.5, consistency_coef=20,
+                                reward_coef=0.1, value_coef=0.1, termination_coef=1.0)
+    want = reward + 0.9 * 5.0 * (~terminated).float()
+    torch.testing.assert_close(info["td_targets"], want)
+    assert zs.shape == (T + 1, B, m.config.latent_dim)
+
+
+# ---------------------------------------------------------------------------------------------- planning
+class _PriorTask(WorldModel):
+    """A one-step bandit in latent form: reward ``-|a - a*|²`` with ``a*`` near a corner of ``[-1, 1]^6``.
+
+    Its policy prior is already good (``a*`` plus small noise); random Gaussian samples rarely get close.
+    """
+
+    target = torch.tensor([0.5, -0.4, 0.3, -0.6, 0.45, -0.35])
+
+    def step(self, state, action):
+        return state
+
+    def reward(self, state, action, next_state):
+        return -((action - self.target) ** 2).sum(-1)
+
+    def policy(self, state, generator=None):
+        noise = torch.randn(*state.shape[:-1], 6, generator=generator)
+        return (self.target + 0.05 * noise).clamp(-1, 1)
+
+    def value(self, state):
+        return state.new_zeros(state.shape[:-1])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_policy_samples_beat_planning_without_them(seed):
+    model = _PriorTask()
+    base = TDMPC2Config(env="x", samples=64, elites=8, iterations=2, horizon=1, seed=seed)
+    states = torch.zeros(8, 1)
+
+    def achieved(config):
+        mpc = MPC(model, tdmpc2_planner(config, 6), discount=0.99)
+        a = mpc.plan(states).action
+        return model.reward(states, a, states).mean()
+
+    with_prior = achieved(base.replace(policy_samples=8))
+    without = achieved(base.replace(policy_samples=0))
+    assert with_prior > without + 0.05
+    assert with_prior > -0.01  # near the optimum 0
+
+
+def test_planner_is_tdmpc2s_mppi():
+    p = tdmpc2_planner(TDMPC2Config(env="x"), 3)
+    assert (p.samples, p.policy_samples, p.elites, p.iterations, p.horizon) == (512, 24, 64, 6, 3)
+    assert p.update_std and (p.std_min, p.std_max) == (0.05, 2.0)
+    assert p.temperature == 2.0  # TD-MPC2's 0.5 multiplies returns; ours divides
+    torch.testing.assert_close(p.init_std, torch.full((3,), 2.0))
+
+
+# ---------------------------------------------------------------------------------------------- recipe
+def _debug_agent(**kw) -> TDMPC2:
+    torch.manual_seed(0)
+    cfg = tdmpc2_preset("cartpole-balance", "debug", **{"steps": 90, "seed_steps": 40, "max_episode_steps": 30, **kw})
+    return TDMPC2("cartpole-balance", config=cfg)
+
+
+def test_save_load_identical_actions(tmp_path):
+    agent = _debug_agent()
+    agent.learn()
+    assert agent.updates > 0
+    agent.save(tmp_path / "ckpt")
+    assert (tmp_path / "ckpt" / "weights.safetensors").is_file()
+    twin = TDMPC2.load(tmp_path / "ckpt")
+    obs, _ = agent.env.reset(seed=3)
+    agent.reset()
+    twin.reset()
+    for _ in range(3):
+        a1, a2 = agent.act(obs, explore=True), twin.act(obs, explore=True)
+        np.testing.assert_array_equal(a1, a2)
+        obs, *_ = agent.env.step(a1)
+
+
+def test_same_seed_same_training():
+    a, b = _debug_agent(steps=50), _debug_agent(steps=50)
+    ra, rb = a.learn(), b.learn()
+    assert [r["ret"] for r in ra] == [r["ret"] for r in rb]
+    for pa, pb in zip(a.model.parameters(), b.model.parameters(), strict=True):
+        torch.testing.assert_close(pa, pb)
+
+
+def test_learning_smoke_reward_and_value_losses_fall():
+    agent = _debug_agent(steps=60, seed_steps=60)
+    agent.learn()  # random data only, then the pre-training updates
+    first = [agent.update() for _ in range(5)]
+    for _ in range(60):
+        agent.update()
+    last = [agent.update() for _ in range(5)]
+    for key in ("reward_loss", "value_loss", "consistency_loss"):
+        assert np.mean([x[key] for x in last]) < np.mean([x[key] for x in first]), key
+    assert all(np.isfinite(v) for x in last for v in x.values())
+    # the target heads track the online heads (EMA), but are not them
+    online, target = agent.model._Qs.params[0], agent.model._target_Qs.params[0]
+    assert not torch.equal(online, target) and not target.requires_grad
+
+
+def test_run_dir_resume_continues(tmp_path):
+    agent = TDMPC2("cartpole-balance", config=tdmpc2_preset("cartpole-balance", "debug", steps=70, seed_steps=40,
+                                                            max_episode_steps=30), run_dir=tmp_path / "run",
+                   tensorboard=False)
+    agent.learn()
+    updates, steps = agent.updates, agent.env_steps
+    agent.close()
+    again = TDMPC2("cartpole-balance", run_dir=tmp_path / "run", resume=True, tensorboard=False)
+    assert again.updates == updates and again.env_steps == steps
+    assert len(again.metrics) == len(agent.metrics)
+    again.learn(100)
+    assert again.env_steps >= 100 and again.updates > updates
+    again.close()
+
+
+def test_config_errors_name_the_setting():
+    with pytest.raises(ValueError, match="size"):
+        TDMPC2Config(env="x", size="huge")
+    with pytest.raises(ValueError, match="unknown TD-MPC2 settings"):
+        tdmpc2_preset("x", "debug", horizonn=3)
+    with pytest.raises(ValueError, match="preset"):
+        tdmpc2_preset("x", "giant")
