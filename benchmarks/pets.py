@@ -112,6 +112,9 @@ NOTES = [
     "times are pessimistic; each run used 1 torch thread, and two runs went side by side.",
     "- Swing-up needs a long horizon at this budget: MPC with the *exact* model fails (the cart leaves the "
     "track) at horizon 25-40 with 100-200 samples and succeeds at 50, so the preset plans 50 steps ahead.",
+    "- Oracle-model MPC: one episode of the real env with the exact model (1 particle) and the same iCEM budget.",
+    "- Swing-up seed 1 took 1031 s (over the 15-minute target) on the loaded machine; seed 0 took 785 s. "
+    "Pendulum took 574-722 s, balance 60-132 s.",
     "- The mbrl-lib planning-speed comparison of the issue was not run (see the session report).",
 ]
 

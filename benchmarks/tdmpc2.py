@@ -111,9 +111,8 @@ def _at(ref: tuple[np.ndarray, np.ndarray] | None, step: float) -> float | None:
     if ref is None:
         return None
     xs, ys = ref
-    if step < xs[0] or step > xs[-1]:
-        return None
-    return float(np.interp(step, xs, ys))
+    near = np.abs(xs - step) <= 2_500  # a published point at (about) the same step, never an interpolation
+    return float(ys[near][0]) if near.any() else None
 
 
 def report() -> None:
@@ -133,7 +132,7 @@ def report() -> None:
         for algo, ref in refs.items():
             if ref is not None:
                 keep = ref[0] <= 110_000
-                ax.plot(ref[0][keep], ref[1][keep], "--", label=f"{algo} (published)")
+                ax.plot(ref[0][keep], ref[1][keep], "--o", ms=4, label=f"{algo} (published points, mean of seeds)")
         for r in mine:
             train = [x for x in r["rows"] if x["kind"] != "eval"]
             ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=3,
@@ -171,9 +170,11 @@ def report() -> None:
                      f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
                      f"{f(t['wall_min'])} | {t['stopped_early']} |")
     (RESULTS / "tdmpc2.md").write_text(
-        "# TD-MPC2, small preset, CPU\n\nPublished values interpolated at the same env steps from "
+        "# TD-MPC2, small preset, CPU\n\nPublished values (mean over seeds) at the same env steps from "
         "the TD-MPC2 repository's results (TD-MPC's own curves for the TD-MPC column); – where the "
-        "published curve has no point there.\n\n" + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
+        "published curve has no point within 2.5k steps (TD-MPC2's curves are sampled every 100k; TD-MPC's "
+        "every 20k). Published: TD-MPC at 20k reacher-easy 536; TD-MPC2 at 100k reacher-easy 937, "
+        "cartpole-balance 998.\n\n" + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
     print("\n".join(lines))
 
 
@@ -185,7 +186,8 @@ def main() -> None:
     p.add_argument("--seed-steps", type=int, default=None, help="random agent steps first (default: TD-MPC2's)")
     p.add_argument("--eval-every", type=int, default=0, help="noise-free evaluation every N env steps (0: never)")
     p.add_argument("--final-eval", type=int, default=0, help="noise-free evaluation episodes at the end")
-    p.add_argument("--time-limit", type=float, default=None, help="stop training before an episode that would end after this many minutes")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="stop training before an episode that would end after this many minutes")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--preset", default="small", choices=["small", "default", "debug"])
     p.add_argument("--device", default="cpu")

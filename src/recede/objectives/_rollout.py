@@ -225,9 +225,10 @@ class BoundObjective:
         s = tree_map(lambda x: x.reshape(x.shape[0], 1, 1, *x.shape[1:]).expand(
             x.shape[0], count, 1, *x.shape[1:]), self.state)
         acts = []
-        for _ in range(obj.horizon):
+        for t in range(obj.horizon):
             a = model.policy(s, generator)
             acts.append(a)
-            s = model.step(s, a)
+            if t + 1 < obj.horizon:  # the state after the last action is not needed
+                s = model.step(s, a)
         return torch.stack(acts, dim=3)[:, :, 0]
 
