@@ -23,7 +23,7 @@ PIP="$VENV/bin/pip"
 "$PIP" install --upgrade pip wheel
 "$PIP" install torch==2.13.0
 # recede's own runtime deps
-"$PIP" install numpy "gymnasium>=1.0" click rich matplotlib safetensors tensorboard
+"$PIP" install numpy "gymnasium>=1.0" click rich matplotlib safetensors tensorboard numba
 # pytorch-mppi (its autotune module needs cma, undeclared; arm_pytorch_utilities is its one real dep)
 "$PIP" install --no-deps pytorch-mppi==0.9.1
 "$PIP" install --no-deps arm-pytorch-utilities==0.5.0 pytorch-seed==0.2.0
