@@ -136,7 +136,17 @@ class ShootingPlanner:
     def clip(self, actions: torch.Tensor) -> torch.Tensor:
         """Clamp ``actions [..., A]`` into the bounds."""
         low, high = self._bounds(actions)
-        return torch.maximum(torch.minimum(actions, high), low)
+        return torch.clamp(actions, low, high)
+
+    def _gaussian(self, mean: torch.Tensor, std: torch.Tensor, n: int) -> torch.Tensor:
+        """``n`` clipped Gaussian sequences per problem around ``mean, std [B, H, A]`` -> ``[B, n, H, A]``.
+
+        Done in place on the noise (one fused multiply-add, one clamp): at B = 64 problems these
+        elementwise passes cost as much as the rollout itself.
+        """
+        low, high = self._bounds(mean)
+        eps = self._randn((mean.shape[0], n, *mean.shape[1:]), mean)
+        return torch.addcmul(mean[:, None], std[:, None], eps, out=eps).clamp_(low, high)
 
     def _finite_or(self, actions: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
         """Guarantee that no non-finite value reaches an action: replace it with ``fallback``'s."""

@@ -59,10 +59,9 @@ class CEM(ShootingPlanner):
         std = state.std
         best = BestTracker(self.clip(mean))
         nonfinite = torch.zeros(b, dtype=torch.long, device=mean.device)
-        shape = (b, self.samples, self.horizon, self.action_dim)
         elite_mean_return = None
         for i in range(self.iterations):
-            samples = self.clip(mean[:, None] + std[:, None] * self._randn(shape, mean))
+            samples = self._gaussian(mean, std, self.samples)
             if i == 0:
                 samples[:, 0] = best.actions  # the shifted plan of the last step stays a candidate
             returns = self._evaluate(objective, samples)

@@ -88,10 +88,9 @@ class MPPI(ShootingPlanner):
             fixed = self.clip(propose(self.policy_samples, self.generator(mean.device)))
         n = self.samples - self.policy_samples
         nonfinite = torch.zeros(b, dtype=torch.long, device=mean.device)
-        shape = (b, n, self.horizon, self.action_dim)
         predicted = mean.new_full((b,), float("-inf"))
         for i in range(self.iterations):
-            samples = self.clip(mean[:, None] + std[:, None] * self._randn(shape, mean))
+            samples = self._gaussian(mean, std, n)
             if fixed is not None:
                 samples = torch.cat([fixed, samples], dim=1)
             returns = self._evaluate(objective, samples)
