@@ -46,7 +46,8 @@ def test_layer_imports_only_lower_layers(layer):
     for path in files:
         imported = _recede_imports(path) - {layer}
         bad = imported - ALLOWED[layer]
-        assert not bad, f"{path.relative_to(SRC)} imports {sorted(bad)}; {layer} may import only {sorted(ALLOWED[layer])}"
+        assert not bad, (f"{path.relative_to(SRC)} imports {sorted(bad)}; "
+                         f"{layer} may import only {sorted(ALLOWED[layer])}")
 
 
 def test_private_utilities_import_no_layer():

@@ -3,8 +3,32 @@
 The public API; implementation lives in private modules.
 """
 
+from recede.algos import (
+    PETS,
+    TDMPC2,
+    MuZero,
+    MuZeroConfig,
+    PETSConfig,
+    RunDir,
+    TDMPC2Config,
+    load_agent,
+    muzero_preset,
+    pets_preset,
+    tdmpc2_preset,
+)
 from recede.control import MPC, MPCResult
-from recede.models import FunctionModel, WorldModel
+from recede.data import Episode, ReplayBuffer
+from recede.envs import TicTacToeEnv, tictactoe_minimax
+from recede.models import (
+    EnsembleModel,
+    FunctionModel,
+    MuZeroNet,
+    MuZeroNetConfig,
+    TDMPC2Model,
+    TDMPC2ModelConfig,
+    WorldModel,
+    known_reward,
+)
 from recede.objectives import BoundObjective, Objective, Trajectory
 from recede.planners import (
     CEM,
@@ -18,34 +42,29 @@ from recede.planners import (
     RandomShooting,
     ShootingPlanner,
     colored_noise,
+    make_planner,
     mppi_weights,
+    planner_names,
 )
+from recede.planners.mcts import GumbelMuZeroSearch, MuZeroSearch, SearchResult
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "WorldModel", "FunctionModel",
+    # models
+    "WorldModel", "FunctionModel", "EnsembleModel", "known_reward", "TDMPC2Model", "TDMPC2ModelConfig",
+    "MuZeroNet", "MuZeroNetConfig",
+    # the objective
     "Objective", "BoundObjective", "Trajectory",
+    # shooting planners
     "ShootingPlanner", "RandomShooting", "CEM", "ICEM", "MPPI", "GradientPlanner", "GradientRefined",
-    "PlanResult", "GaussianState", "ICEMState", "mppi_weights", "colored_noise",
+    "PlanResult", "GaussianState", "ICEMState", "mppi_weights", "colored_noise", "make_planner", "planner_names",
+    # tree search
+    "MuZeroSearch", "GumbelMuZeroSearch", "SearchResult",
+    # control
     "MPC", "MPCResult",
+    # data, environments and recipes
+    "ReplayBuffer", "Episode", "TicTacToeEnv", "tictactoe_minimax",
+    "PETS", "PETSConfig", "pets_preset", "TDMPC2", "TDMPC2Config", "tdmpc2_preset",
+    "MuZero", "MuZeroConfig", "muzero_preset", "RunDir", "load_agent",
 ]
-
-from recede.algos import PETS, PETSConfig, RunDir, load_agent, pets_preset  # noqa: E402
-from recede.data import Episode, ReplayBuffer  # noqa: E402
-from recede.models import EnsembleModel, known_reward  # noqa: E402
-
-__all__ += ["EnsembleModel", "known_reward", "ReplayBuffer", "Episode", "PETS", "PETSConfig", "pets_preset",
-            "RunDir", "load_agent"]
-
-from recede.algos import TDMPC2, TDMPC2Config, tdmpc2_preset  # noqa: E402
-from recede.models import TDMPC2Model, TDMPC2ModelConfig  # noqa: E402
-
-__all__ += ["TDMPC2", "TDMPC2Config", "tdmpc2_preset", "TDMPC2Model", "TDMPC2ModelConfig"]
-
-from recede.algos import MuZero, MuZeroConfig, muzero_preset  # noqa: E402
-from recede.envs import TicTacToeEnv, tictactoe_minimax  # noqa: E402
-from recede.models import MuZeroNet, MuZeroNetConfig  # noqa: E402
-
-__all__ += ["MuZero", "MuZeroConfig", "muzero_preset", "MuZeroNet", "MuZeroNetConfig", "TicTacToeEnv",
-            "tictactoe_minimax"]

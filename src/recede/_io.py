@@ -11,6 +11,7 @@ output, a NumPy object array) is refused with :class:`UnsafeCheckpointError` bef
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 
 __all__ = [
+    "json_safe",
     "UnsafeCheckpointError",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -112,19 +114,20 @@ def _json_default(x: Any) -> Any:
     raise TypeError(f"cannot write {type(x).__name__} as JSON")
 
 
-def _finite(x: Any) -> Any:
+def json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float (in nested dicts, lists and tuples) replaced by ``None``."""
     if isinstance(x, float) and not math.isfinite(x):
         return None
     if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
+        return [json_safe(v) for v in x]
     return x
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any, *, fsync: bool = False) -> Path:
     """Write ``obj`` as indented JSON atomically (non-finite floats become ``null``)."""
-    text = json.dumps(_finite(obj), indent=2, default=_json_default, allow_nan=False)
+    text = json.dumps(json_safe(obj), indent=2, default=_json_default, allow_nan=False)
     return atomic_write_text(path, text + "\n", fsync=fsync)
 
 
@@ -144,21 +147,9 @@ def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], *, f
     for k, v in arrays.items():
         if np.asarray(v).dtype == object:
             raise TypeError(f"array {k!r} has dtype object, which NumPy can only store as a pickle")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
-            if fsync:
-                f.flush()
-                os.fsync(f.fileno())
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    buffer = io.BytesIO()
+    np.savez(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
+    return atomic_write_bytes(path, buffer.getvalue(), fsync=fsync)
 
 
 def load_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:

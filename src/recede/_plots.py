@@ -2,29 +2,25 @@
 
 from __future__ import annotations
 
+import io
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from recede._io import atomic_write_bytes
+
 __all__ = ["plot_episode", "save_figure"]
 
 
 def save_figure(fig: Any, path: str | os.PathLike) -> None:
-    """Write ``fig`` to ``path`` atomically (temporary file, then rename)."""
+    """Write ``fig`` to ``path`` atomically (the format follows the suffix; PNG by default)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix or ".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=(path.suffix.lstrip(".") or "png"), dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def plot_episode(path: str | os.PathLike, record: dict[str, Sequence[Any]], *, title: str = "") -> None:

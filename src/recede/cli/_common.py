@@ -3,29 +3,20 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from typing import Any
 
 import torch
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from recede._io import json_safe
+
 __all__ = ["emit_json", "progress", "set_threads"]
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
 
 
 def emit_json(record: dict[str, Any]) -> None:
     """Print the one closing JSON line a script can parse (non-finite floats become null)."""
-    sys.stdout.write(json.dumps(_clean(record)) + "\n")
+    sys.stdout.write(json.dumps(json_safe(record)) + "\n")
     sys.stdout.flush()
 
 
