@@ -283,8 +283,10 @@ class MbrlEntry(Entry):
                        colored_noise_exponent=SHARED["noise_beta"], keep_elite_frac=SHARED["keep_elites"],
                        alpha=SHARED["alpha"], lower_bound="???", upper_bound="???", return_mean_elites=True,
                        population_size_module=None, device="cpu")
+        # _recursive_ False: hydra >= 1.1 would instantiate optimizer_cfg itself (mbrl 0.2.0 was written for
+        # hydra 1.0, which did not recurse); TrajectoryOptimizer instantiates it once the bounds are filled in
         agent_cfg = omegaconf.OmegaConf.create(dict(
-            _target_="mbrl.planning.TrajectoryOptimizerAgent", action_lb=low, action_ub=high,
+            _target_="mbrl.planning.TrajectoryOptimizerAgent", _recursive_=False, action_lb=low, action_ub=high,
             planning_horizon=c.horizon, optimizer_cfg=opt, replan_freq=1, verbose=False))
         self.agent = planning.create_trajectory_optim_agent_for_model(self.model_env, agent_cfg,
                                                                       num_particles=c.particles)

@@ -1,7 +1,7 @@
 """``recede train``: train a recipe into a run directory (``recede train`` alone runs the default job).
 
 ``recede train`` with no subcommand runs PETS on the continuous CartPole swing-up, sized to finish in
-about 10 minutes on 2 CPU cores; ``recede train pets ...`` sets everything. Later recipes add
+about 5 minutes on 2 CPU cores; ``recede train pets ...`` sets everything. Later recipes add
 subcommands to the ``train`` group.
 """
 
@@ -93,7 +93,7 @@ def run_pets(*, env: str, episodes: int, out: str | None, resume: bool, seed: in
 @click.group(invoke_without_command=True)
 @click.pass_context
 def train(ctx: click.Context) -> None:
-    """Train a recipe. Alone, runs the default job: PETS on cartpole-swingup (~10 minutes on 2 cores)."""
+    """Train a recipe. Alone, runs the default job: PETS on cartpole-swingup (~5 minutes on 2 cores)."""
     if ctx.invoked_subcommand is None:
         run_pets(env=DEFAULT_JOB["env"], episodes=DEFAULT_JOB["episodes"], out=None, resume=False,
                  seed=DEFAULT_JOB["seed"], preset=DEFAULT_JOB["preset"], threads=DEFAULT_JOB["threads"])
