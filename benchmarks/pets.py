@@ -108,14 +108,14 @@ def run_task(task: str, seed: int, episodes: int | None, oracle: bool, overrides
 NOTES = [
     "Notes:",
     "",
-    "- The machine's 2 cores were shared with other jobs during these runs (load average 4-7), so wall "
-    "times are pessimistic; each run used 1 torch thread, and two runs went side by side.",
+    "- Balance, Pendulum and swing-up seeds 0-1 ran while the machine's 2 cores were shared with other jobs "
+    "(load average 4-7), two runs side by side, so their wall times are pessimistic; swing-up seed 2 ran on a "
+    "quiet machine (216 s), and `recede train` (the same preset and seed 0, identical returns) took 288 s "
+    "there against 785 s shared. Every run used 1 torch thread.",
     "- Swing-up needs a long horizon at this budget: MPC with the *exact* model fails (the cart leaves the "
     "track) at horizon 25-40 with 100-200 samples and succeeds at 50, so the preset plans 50 steps ahead.",
     "- Oracle-model MPC: one episode of the real env with the exact model (1 particle) and the same iCEM budget.",
-    "- Swing-up seed 1 took 1031 s (over the 15-minute target) on the loaded machine; seed 0 took 785 s. "
-    "Pendulum took 574-722 s, balance 60-132 s.",
-    "- The mbrl-lib planning-speed comparison of the issue was not run (see the session report).",
+    "- Planning speed against mbrl-lib's PETS agent: `pets_planning_speed.py` -> `pets_planning_speed.md`.",
 ]
 
 

@@ -460,6 +460,12 @@ def markdown(res: dict[str, Any]) -> str:
     L.append("")
     L.append("Ratios > 1 mean recede plans faster. 'Bad actions': calls whose action was not a finite "
              "shape-[1] value in [-1, 1].")
+    end_load = m.get("loadavg_at_end") or (0.0,)
+    if end_load[0] > 1.5:
+        L.append("")
+        L.append(f"**Warning**: 1-minute load average {end_load[0]:.2f} at the end: other processes were running, "
+                 "and with 2 threads on a 2-core machine a busy core slows OpenMP down by several times; "
+                 "rerun on a quiet machine before quoting these numbers.")
     L.append("")
     if res.get("budget_check"):
         L.append("Same budget? Counted in one warm, untimed call per entry:")
