@@ -7,7 +7,16 @@ from collections.abc import Sequence
 import torch
 
 from recede._shapes import check_range
-from recede.planners._base import BestTracker, GaussianState, Objective, PlanResult, ShootingPlanner, refit, take
+from recede.planners._base import (
+    BestTracker,
+    Callback,
+    GaussianState,
+    Objective,
+    PlanResult,
+    ShootingPlanner,
+    refit,
+    take,
+)
 
 __all__ = ["CEM"]
 
@@ -41,7 +50,7 @@ class CEM(ShootingPlanner):
         min_std: float = 1e-3,
         return_best: bool = True,
         seed: int | None = 0,
-        callback=None,
+        callback: Callback | None = None,
     ) -> None:
         super().__init__(horizon=horizon, samples=samples, iterations=iterations, action_low=action_low,
                          action_high=action_high, action_dim=action_dim, init_std=init_std, seed=seed,

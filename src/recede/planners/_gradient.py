@@ -9,7 +9,7 @@ from typing import Any
 import torch
 
 from recede._shapes import check_positive
-from recede.planners._base import BestTracker, GaussianState, Objective, PlanResult, ShootingPlanner
+from recede.planners._base import BestTracker, Callback, GaussianState, Objective, PlanResult, ShootingPlanner
 
 __all__ = ["GradientPlanner", "GradientRefined", "ascend"]
 
@@ -65,7 +65,7 @@ class GradientPlanner(ShootingPlanner):
         action_dim: int | None = None,
         init_std: float | Sequence[float] | torch.Tensor | None = None,
         seed: int | None = 0,
-        callback=None,
+        callback: Callback | None = None,
     ) -> None:
         super().__init__(horizon=horizon, samples=samples, iterations=iterations, action_low=action_low,
                          action_high=action_high, action_dim=action_dim, init_std=init_std, seed=seed,

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import torch
 
 from recede._shapes import check_positive, check_range
-from recede.planners._base import BestTracker, Objective, PlanResult, ShootingPlanner, refit, take
+from recede.planners._base import BestTracker, Callback, Objective, PlanResult, ShootingPlanner, refit, take
 
 __all__ = ["ICEM", "ICEMState", "colored_noise"]
 
@@ -86,7 +86,7 @@ class ICEM(ShootingPlanner):
         momentum: float = 0.1,
         min_std: float = 1e-3,
         seed: int | None = 0,
-        callback=None,
+        callback: Callback | None = None,
     ) -> None:
         super().__init__(horizon=horizon, samples=samples, iterations=iterations, action_low=action_low,
                          action_high=action_high, action_dim=action_dim, init_std=init_std, seed=seed,

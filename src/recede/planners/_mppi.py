@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from recede._shapes import check_positive
-from recede.planners._base import GaussianState, Objective, PlanResult, ShootingPlanner, take
+from recede.planners._base import Callback, GaussianState, Objective, PlanResult, ShootingPlanner, take
 
 __all__ = ["MPPI", "mppi_weights"]
 
@@ -60,7 +60,7 @@ class MPPI(ShootingPlanner):
         std_max: float = 2.0,
         policy_samples: int = 0,
         seed: int | None = 0,
-        callback=None,
+        callback: Callback | None = None,
     ) -> None:
         super().__init__(horizon=horizon, samples=samples, iterations=iterations, action_low=action_low,
                          action_high=action_high, action_dim=action_dim, init_std=noise_std, seed=seed,

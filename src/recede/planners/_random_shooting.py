@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import torch
 
-from recede.planners._base import BestTracker, GaussianState, Objective, PlanResult, ShootingPlanner
+from recede.planners._base import BestTracker, Callback, GaussianState, Objective, PlanResult, ShootingPlanner
 
 __all__ = ["RandomShooting"]
 
@@ -27,7 +27,7 @@ class RandomShooting(ShootingPlanner):
         action_high: float | Sequence[float] | torch.Tensor,
         action_dim: int | None = None,
         seed: int | None = 0,
-        callback=None,
+        callback: Callback | None = None,
     ) -> None:
         super().__init__(horizon=horizon, samples=samples, iterations=iterations, action_low=action_low,
                          action_high=action_high, action_dim=action_dim, seed=seed, callback=callback)
