@@ -81,6 +81,25 @@ def test_q_ensemble_vmap_matches_each_member():
     for i, m in enumerate(members):
         torch.testing.assert_close(out[i], m.eval()(x))
     torch.testing.assert_close(ens(x, 2), out[:2])
+    idx = torch.tensor([2, 0])
+    torch.testing.assert_close(ens(x, idx), out[idx])
+    # gradients of a selection reach only the selected members
+    ens.train()
+    ens(x, torch.tensor([1])).sum().backward()
+    grads = ens.params[0].grad
+    assert grads[1].abs().sum() > 0 and grads[0].abs().sum() == 0 and grads[2].abs().sum() == 0
+
+
+def test_mish_and_simnorm_match_their_reference_forms_with_gradients():
+    from recede.models._tdmpc2_layers import Mish
+    x = (torch.randn(64, 32, dtype=torch.float64) * 6).requires_grad_()
+    for ours, ref in ((Mish(), torch.nn.functional.mish),
+                      (SimNorm(8), lambda v: torch.softmax(v.reshape(64, 4, 8), -1).reshape(64, 32))):
+        w = torch.randn(64, 32, dtype=torch.float64)
+        g_ours, = torch.autograd.grad((ours(x) * w).sum(), x)
+        g_ref, = torch.autograd.grad((ref(x) * w).sum(), x)
+        torch.testing.assert_close(ours(x), ref(x))
+        torch.testing.assert_close(g_ours, g_ref)
 
 
 def test_model_protocol_shapes_and_value():

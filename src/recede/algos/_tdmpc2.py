@@ -182,11 +182,10 @@ def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_value: torch
     return reward + discount * (1.0 - terminated.to(reward.dtype)) * next_value
 
 
-def _two_random(values: torch.Tensor, generator: torch.Generator | None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two distinct heads of ``values [Q, ...]``, chosen at random."""
-    where = generator.device if generator is not None else values.device
-    idx = torch.randperm(values.shape[0], generator=generator, device=where)[:2].to(values.device)
-    return values[idx[0]], values[idx[1]]
+def _two_random(num_q: int, generator: torch.Generator | None) -> torch.Tensor:
+    """Two distinct head indices ``[2]`` out of ``num_q``, chosen at random (only those heads are evaluated)."""
+    where = generator.device if generator is not None else "cpu"
+    return torch.randperm(num_q, generator=generator, device=where)[:2]
 
 
 class RunningScale:
@@ -221,7 +220,7 @@ def tdmpc2_losses(model: TDMPC2Model, obs: torch.Tensor, action: torch.Tensor, r
     with torch.no_grad():
         next_z = model.encode(obs[1:])
         next_a = model.policy(next_z, generator)
-        q1, q2 = _two_random(model.q_values(next_z, next_a, target=True), generator)
+        q1, q2 = model.q_values(next_z, next_a, target=True, heads=_two_random(model.config.num_q, generator))
         targets = td_targets(reward, terminated, torch.minimum(q1, q2), discount)
     w = rho ** torch.arange(T, device=obs.device, dtype=torch.float32)  # [T]
     z = model.encode(obs[0])
@@ -258,7 +257,7 @@ def policy_loss(model: TDMPC2Model, zs: torch.Tensor, scale: RunningScale, *, rh
     percentile range (updated here), so the entropy weight means the same on every task.
     """
     _, a, log_prob = model.pi(zs, generator)
-    q1, q2 = _two_random(model.q_values(zs, a), generator)
+    q1, q2 = model.q_values(zs, a, heads=_two_random(model.config.num_q, generator))
     q = (q1 + q2) / 2  # [T+1, B]
     scale.update(q[0])
     q = scale(q)

@@ -159,13 +159,14 @@ class TDMPC2Model(WorldModel):
         return self.two_hot.value(self.reward_logits(state, action))
 
     def q_logits(self, state: torch.Tensor, action: torch.Tensor, *, target: bool = False,
-                 heads: int | None = None) -> torch.Tensor:
-        """Every Q head's logits ``[Q, ..., bins]`` (``target``: the EMA target heads; ``heads=k``: the first k)."""
+                 heads: int | torch.Tensor | None = None) -> torch.Tensor:
+        """Every Q head's logits ``[Q, ..., bins]`` (``target``: the EMA target heads; ``heads=k``: the first k;
+        ``heads=idx`` a LongTensor: those heads)."""
         ensemble = self._target_Qs if target else self._Qs
         return ensemble(torch.cat([state, action], dim=-1), heads)
 
     def q_values(self, state: torch.Tensor, action: torch.Tensor, *, target: bool = False,
-                 heads: int | None = None) -> torch.Tensor:
+                 heads: int | torch.Tensor | None = None) -> torch.Tensor:
         """Every Q head's decoded value ``[Q, ...]``."""
         return self.two_hot.value(self.q_logits(state, action, target=target, heads=heads))
 
