@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -131,6 +132,7 @@ SEARCHES = {
     "muzero": _deterministic_muzero,
     "muzero-siblings": lambda s, **kw: _deterministic_muzero(s, q_normalization="siblings", **kw),
     "gumbel": _deterministic_gumbel,
+    "gumbel-sequential": lambda s, **kw: _deterministic_gumbel(s, batched_rounds=False, **kw),
 }
 
 
@@ -320,6 +322,46 @@ def test_gumbel_top_k_takes_the_best_perturbed_logits():
     gumbel = -torch.log(torch.empty(1, 8, dtype=torch.float64).exponential_(generator=g)).float()
     top = set(torch.topk(gumbel[0] + torch.log_softmax(lg[0], 0), 4).indices.tolist())
     assert set(torch.nonzero(r.visit_counts[0]).flatten().tolist()) == top
+
+
+class _CountingModel:
+    """Wraps a recurrent and records the batch size of every call."""
+
+    def __init__(self, model):
+        self.model, self.calls = model, []
+
+    def __call__(self, state, action):
+        self.calls.append(int(action.shape[0]))
+        return self.model(state, action)
+
+
+@pytest.mark.parametrize("gumbel_scale", [0.0, 1.0])
+def test_batched_rounds_call_the_model_once_per_round_and_build_the_same_tree(gumbel_scale):
+    model = TableModel(6, seed=8, actions=9, horizon=6, n=8, value_noise=0.3)
+    lg, v, s = model.root()
+    invalid = torch.zeros(6, 9, dtype=torch.bool)
+    invalid[2, 3:] = True  # 3 legal actions
+    invalid[4, 1:] = True  # 1 legal action: every round is one simulation
+    batched, single = _CountingModel(model), _CountingModel(model)
+    kw = dict(num_simulations=50, max_considered_actions=9, gumbel_scale=gumbel_scale, seed=3)
+    r = GumbelMuZeroSearch(**kw)(batched, lg, v, s, invalid_actions=invalid)
+    q = GumbelMuZeroSearch(batched_rounds=False, **kw)(single, lg, v, s, invalid_actions=invalid)
+    assert single.calls == [6] * 50
+    # each row's rounds are the runs of equal counts in its schedule: with 9 candidates 1 round of 9, 3 of 4,
+    # then 15 of 2 (19 rounds); with 3 candidates 21 rounds; with a single legal action 50 rounds of 1
+    widths = {}
+    for m in (9, 3, 1):
+        seq = sequence_of_considered_visits(m, 50)
+        widths[m] = [len(list(g)) for _, g in itertools.groupby(seq)]
+    assert len(widths[9]) == 19 and widths[9][:4] == [9, 4, 4, 4] and len(widths[1]) == 50
+    per_row = [widths[9], widths[9], widths[3], widths[9], widths[1], widths[9]]
+    expected = [sum(w[k] for w in per_row if k < len(w)) for k in range(50)]
+    assert batched.calls == expected
+    assert (r.visit_counts.sum(1) == 50).all() and (r.visit_counts[invalid] == 0).all()
+    torch.testing.assert_close(r.visit_counts, q.visit_counts)
+    torch.testing.assert_close(r.action, q.action)
+    torch.testing.assert_close(r.action_weights, q.action_weights)
+    torch.testing.assert_close(r.root_value, q.root_value, rtol=0, atol=1e-5)
 
 
 def test_sequential_halving_schedule_matches_the_paper():

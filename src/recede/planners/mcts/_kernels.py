@@ -30,8 +30,9 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["step_for", "extract_subtree", "sequence_of_considered_visits", "considered_visits_table",
-           "recompute_minmax", "root_summary", "MODE_PUCT", "MODE_GUMBEL", "QNORM_TREE", "QNORM_SIBLINGS"]
+__all__ = ["step_for", "step_gumbel_rounds", "extract_subtree", "sequence_of_considered_visits",
+           "considered_visits_table", "recompute_minmax", "root_summary", "MODE_PUCT", "MODE_GUMBEL", "QNORM_TREE",
+           "QNORM_SIBLINGS"]
 
 MODE_PUCT = 0
 MODE_GUMBEL = 1
@@ -244,6 +245,156 @@ def _select_gumbel_root(b, sim, children_visits, children_rewards, children_disc
 
 # --------------------------------------------------------------------------------------- one simulation
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount, in_logits,
+                 in_value, leaf, fast_emb, store, next_state, discount_sign, tmp, nonfinite, qnorm):
+    """Back up model answer ``s`` of row ``b``: expand (or revisit) leaf ``leaf[2, s]``, then its path."""
+    parents = inode[0]
+    action_from_parent = inode[1]
+    node_visits = inode[2]
+    node_values = fnode[0]
+    raw_values = fnode[1]
+    children_index = iedge[0]
+    children_visits = iedge[1]
+    children_rewards = fedge[0]
+    children_discounts = fedge[1]
+    children_values = fedge[2]
+    prior_logits = fedge[3]
+    prior = fedge[4]
+    A = children_index.shape[2]
+    p = leaf[0, s]
+    a = leaf[1, s]
+    c = leaf[2, s]
+    if fast_emb:
+        dst = leaf[4, s]
+        for j in range(store.shape[1]):
+            store[dst, j] = next_state[s, j]
+    r = np.float64(in_reward[s])
+    d = np.float64(in_discount[s]) * discount_sign
+    v = np.float64(in_value[s])
+    bad = not (math.isfinite(r) and math.isfinite(d) and math.isfinite(v))
+    if bad:
+        r = 0.0 if not math.isfinite(r) else r
+        d = 0.0 if not math.isfinite(d) else d
+        v = 0.0 if not math.isfinite(v) else v
+    if children_index[b, p, a] < 0:
+        # first expansion of this edge: a new node
+        children_index[b, p, a] = c
+        parents[b, c] = p
+        action_from_parent[b, c] = a
+        m = -np.inf
+        for j in range(A):
+            x = np.float64(in_logits[s, j])
+            if math.isnan(x) or x == np.inf:
+                bad = True
+            elif x > m:
+                m = x
+        if m == -np.inf:  # the model masked every action: treat them as equal
+            for j in range(A):
+                prior_logits[b, c, j] = -math.log(A)
+                prior[b, c, j] = 1.0 / A
+        else:
+            tot = 0.0
+            for j in range(A):
+                x = np.float64(in_logits[s, j])
+                if math.isnan(x) or x == np.inf:
+                    x = m
+                e = math.exp(x - m)
+                tmp[j] = e
+                tot += e
+            lt = math.log(tot)
+            inv = 1.0 / tot
+            for j in range(A):
+                x = np.float64(in_logits[s, j])
+                if math.isnan(x) or x == np.inf:
+                    x = m
+                prior_logits[b, c, j] = x - m - lt
+                prior[b, c, j] = tmp[j] * inv
+        node_values[b, c] = v
+        node_visits[b, c] = 1
+    else:
+        # max_depth re-evaluation of an existing leaf: one more visit of it
+        cnt = node_visits[b, c]
+        node_values[b, c] = (node_values[b, c] * cnt + v) / (cnt + 1)
+        node_visits[b, c] = cnt + 1
+    if bad:
+        nonfinite[0] += 1
+    children_rewards[b, p, a] = r
+    children_discounts[b, p, a] = d
+    raw_values[b, c] = v
+    g = v
+    n = c
+    while n != 0:
+        par = parents[b, n]
+        act = action_from_parent[b, n]
+        rr = np.float64(children_rewards[b, par, act])
+        dd = np.float64(children_discounts[b, par, act])
+        g = rr + dd * g
+        cnt = node_visits[b, par]
+        node_values[b, par] = (node_values[b, par] * cnt + g) / (cnt + 1)
+        node_visits[b, par] = cnt + 1
+        children_visits[b, par, act] += 1
+        children_values[b, par, act] = node_values[b, n]
+        if qnorm == QNORM_TREE:
+            q = rr + dd * np.float64(node_values[b, n])
+            if q < minmax[b, 0]:
+                minmax[b, 0] = q
+            if q > minmax[b, 1]:
+                minmax[b, 1] = q
+        if par == 0:
+            root_new_visits[b, act] += 1
+        n = par
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _walk_slot(b, s, a, inode, fnode, iedge, fedge, node_count, minmax, root, leaf, out_action, fast_emb, store,
+               state_in, cfg, tmp, mode, qnorm):
+    """Row ``b`` took root action ``a``: walk below it to the next leaf and fill slot ``s``."""
+    node_visits = inode[2]
+    node_values = fnode[0]
+    raw_values = fnode[1]
+    children_index = iedge[0]
+    children_visits = iedge[1]
+    children_rewards = fedge[0]
+    children_discounts = fedge[1]
+    children_values = fedge[2]
+    prior_logits = fedge[3]
+    prior = fedge[4]
+    root_logits = root[0]
+    root_prior = root[1]
+    max_depth = int(cfg[9])
+    M = inode.shape[2]
+    n = 0
+    depth = 0
+    while True:
+        c = children_index[b, n, a]
+        depth += 1
+        if c < 0 or depth >= max_depth:
+            break
+        n = c
+        if mode == MODE_PUCT:
+            a = _select_puct(b, n, False, node_visits, node_values, children_visits, children_rewards,
+                             children_discounts, children_values, prior_logits, prior, root_logits,
+                             root_prior, minmax, qnorm, cfg[2], cfg[3])
+        else:
+            a = _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts,
+                                        children_values, prior_logits, prior, root_prior, raw_values,
+                                        node_values, cfg[4], cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, tmp)
+    if c < 0:
+        c = node_count[b]
+        node_count[b] = c + 1
+    leaf[0, s] = n
+    leaf[1, s] = a
+    leaf[2, s] = c
+    leaf[3, s] = b * M + n
+    leaf[4, s] = b * M + c
+    out_action[s] = a
+    if fast_emb:
+        src = b * M + n
+        for j in range(store.shape[1]):
+            state_in[s, j] = store[src, j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
           pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
           fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, mode, qnorm):
@@ -267,153 +418,23 @@ def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits,
     ``sim`` is the index, within this search, of the simulation about to be selected.
     ``nonfinite[0]`` counts model answers with a NaN/inf reward, discount or value, or NaN logits.
     """
-    parents = inode[0]
-    action_from_parent = inode[1]
-    node_visits = inode[2]
-    node_values = fnode[0]
-    raw_values = fnode[1]
-    children_index = iedge[0]
-    children_visits = iedge[1]
-    children_rewards = fedge[0]
-    children_discounts = fedge[1]
-    children_values = fedge[2]
-    prior_logits = fedge[3]
-    prior = fedge[4]
-    root_logits = root[0]
-    root_prior = root[1]
-    gumbel = root[2]
-    c1 = cfg[2]
-    c2 = cfg[3]
-    value_scale = cfg[4]
-    maxvisit_init = cfg[5]
-    rescale = cfg[6] != 0.0
-    mixed = cfg[7] != 0.0
-    discount_sign = cfg[8]
-    max_depth = int(cfg[9])
-    B = parents.shape[0]
-    M = parents.shape[1]
-    A = children_index.shape[2]
+    B = inode.shape[1]
     if pending:
         for b in range(B):
-            p = leaf[0, b]
-            a = leaf[1, b]
-            c = leaf[2, b]
-            if fast_emb:
-                dst = leaf[4, b]
-                for j in range(store.shape[1]):
-                    store[dst, j] = next_state[b, j]
-            r = np.float64(in_reward[b])
-            d = np.float64(in_discount[b]) * discount_sign
-            v = np.float64(in_value[b])
-            bad = not (math.isfinite(r) and math.isfinite(d) and math.isfinite(v))
-            if bad:
-                r = 0.0 if not math.isfinite(r) else r
-                d = 0.0 if not math.isfinite(d) else d
-                v = 0.0 if not math.isfinite(v) else v
-            if children_index[b, p, a] < 0:
-                # first expansion of this edge: a new node
-                children_index[b, p, a] = c
-                parents[b, c] = p
-                action_from_parent[b, c] = a
-                m = -np.inf
-                for j in range(A):
-                    x = np.float64(in_logits[b, j])
-                    if math.isnan(x) or x == np.inf:
-                        bad = True
-                    elif x > m:
-                        m = x
-                if m == -np.inf:  # the model masked every action: treat them as equal
-                    for j in range(A):
-                        prior_logits[b, c, j] = -math.log(A)
-                        prior[b, c, j] = 1.0 / A
-                else:
-                    tot = 0.0
-                    for j in range(A):
-                        x = np.float64(in_logits[b, j])
-                        if math.isnan(x) or x == np.inf:
-                            x = m
-                        e = math.exp(x - m)
-                        tmp[j] = e
-                        tot += e
-                    lt = math.log(tot)
-                    inv = 1.0 / tot
-                    for j in range(A):
-                        x = np.float64(in_logits[b, j])
-                        if math.isnan(x) or x == np.inf:
-                            x = m
-                        prior_logits[b, c, j] = x - m - lt
-                        prior[b, c, j] = tmp[j] * inv
-                node_values[b, c] = v
-                node_visits[b, c] = 1
-            else:
-                # max_depth re-evaluation of an existing leaf: one more visit of it
-                cnt = node_visits[b, c]
-                node_values[b, c] = (node_values[b, c] * cnt + v) / (cnt + 1)
-                node_visits[b, c] = cnt + 1
-            if bad:
-                nonfinite[0] += 1
-            children_rewards[b, p, a] = r
-            children_discounts[b, p, a] = d
-            raw_values[b, c] = v
-            g = v
-            n = c
-            while n != 0:
-                par = parents[b, n]
-                act = action_from_parent[b, n]
-                rr = np.float64(children_rewards[b, par, act])
-                dd = np.float64(children_discounts[b, par, act])
-                g = rr + dd * g
-                cnt = node_visits[b, par]
-                node_values[b, par] = (node_values[b, par] * cnt + g) / (cnt + 1)
-                node_visits[b, par] = cnt + 1
-                children_visits[b, par, act] += 1
-                children_values[b, par, act] = node_values[b, n]
-                if qnorm == QNORM_TREE:
-                    q = rr + dd * np.float64(node_values[b, n])
-                    if q < minmax[b, 0]:
-                        minmax[b, 0] = q
-                    if q > minmax[b, 1]:
-                        minmax[b, 1] = q
-                if par == 0:
-                    root_new_visits[b, act] += 1
-                n = par
+            _backup_slot(b, b, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount,
+                         in_logits, in_value, leaf, fast_emb, store, next_state, cfg[8], tmp, nonfinite, qnorm)
     if not select:
         return
     for b in range(B):
-        n = 0
-        depth = 0
-        while True:
-            if mode == MODE_PUCT:
-                a = _select_puct(b, n, n == 0, node_visits, node_values, children_visits, children_rewards,
-                                 children_discounts, children_values, prior_logits, prior, root_logits,
-                                 root_prior, minmax, qnorm, c1, c2)
-            elif n == 0:
-                a = _select_gumbel_root(b, sim, children_visits, children_rewards, children_discounts,
-                                        children_values, prior, root_prior, root_logits, raw_values, node_values,
-                                        value_scale, maxvisit_init, rescale, mixed, gumbel, root_new_visits,
-                                        considered, table, tmp)
-            else:
-                a = _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts,
-                                            children_values, prior_logits, prior, root_prior, raw_values,
-                                            node_values, value_scale, maxvisit_init, rescale, mixed, tmp)
-            c = children_index[b, n, a]
-            depth += 1
-            if c < 0 or depth >= max_depth:
-                break
-            n = c
-        if c < 0:
-            c = node_count[b]
-            node_count[b] = c + 1
-        leaf[0, b] = n
-        leaf[1, b] = a
-        leaf[2, b] = c
-        leaf[3, b] = b * M + n
-        leaf[4, b] = b * M + c
-        out_action[b] = a
-        if fast_emb:
-            src = b * M + n
-            for j in range(store.shape[1]):
-                state_in[b, j] = store[src, j]
+        if mode == MODE_PUCT:
+            a = _select_puct(b, 0, True, inode[2], fnode[0], iedge[1], fedge[0], fedge[1], fedge[2], fedge[3],
+                             fedge[4], root[0], root[1], minmax, qnorm, cfg[2], cfg[3])
+        else:
+            a = _select_gumbel_root(b, sim, iedge[1], fedge[0], fedge[1], fedge[2], fedge[4], root[1], root[0],
+                                    fnode[1], fnode[0], cfg[4], cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, root[2],
+                                    root_new_visits, considered, table, tmp)
+        _walk_slot(b, b, a, inode, fnode, iedge, fedge, node_count, minmax, root, leaf, out_action, fast_emb,
+                   store, state_in, cfg, tmp, mode, qnorm)
 
 
 # One compiled walk per (mode, normalisation): the choice is a constant inside each, so the loop over
@@ -443,6 +464,79 @@ def step_gumbel(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_v
     _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
           pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
           fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, MODE_GUMBEL, QNORM_SIBLINGS)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def step_gumbel_rounds(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+                       sims_done,
+                       n_pending, in_reward, in_discount, in_logits, in_value, leaf, slot_row, out_action,
+                       fast_emb, store, state_in, next_state, select, cfg, tmp, order, scores, nonfinite):
+    """Gumbel MuZero one sequential-halving round at a time: returns how many leaves it selected.
+
+    A round visits each surviving root action once; those visits go down disjoint subtrees, so they
+    are independent and one model call evaluates them all. Slots ``s < n_pending`` of
+    ``leaf [5, B * W]`` / ``slot_row [B * W]`` are backed up first (answers ``in_* [s]``,
+    ``next_state [s]``); then every row with simulations left (``sims_done [B]`` of ``table``'s
+    ``S``) takes its next round: the ``w`` best valid actions by ``g + logits + σ(q̂)`` among those
+    with the round's visit count (ties to the lower index), each walked to a leaf in slots
+    ``0, 1, ...``. ``order``/``scores [A]`` are scratch. Other arguments as :func:`_step`'s.
+    """
+    B = inode.shape[1]
+    A = iedge.shape[3]
+    S = table.shape[1]
+    for s in range(n_pending):
+        _backup_slot(slot_row[s], s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount,
+                     in_logits, in_value, leaf, fast_emb, store, next_state, cfg[8], tmp, nonfinite, QNORM_SIBLINGS)
+    if not select:
+        return 0
+    root_logits = root[0]
+    gumbel = root[2]
+    n = 0
+    for b in range(B):
+        k = sims_done[b]
+        if k >= S:
+            continue
+        m = considered[b]
+        cv = table[m, k]
+        width = 1
+        while k + width < S and table[m, k + width] == cv:
+            width += 1
+        _completed_q(b, 0, True, iedge[1], fedge[0], fedge[1], fedge[2], fedge[4], root[1], fnode[1], fnode[0],
+                     cfg[4], cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, tmp)
+        count = 0
+        fallback = -np.inf
+        fallback_a = 0
+        for a in range(A):
+            lg = root_logits[b, a]
+            if lg == -np.inf:
+                continue
+            sc = max(_LOW_LOGIT, gumbel[b, a] + lg + tmp[a])
+            if sc > fallback:
+                fallback = sc
+                fallback_a = a
+            if root_new_visits[b, a] == cv:
+                order[count] = a
+                scores[count] = sc
+                count += 1
+        if count == 0:  # nothing has the scheduled count (cannot happen in a fresh search): the best action
+            order[0] = fallback_a
+            count = 1
+        w = min(width, count)
+        for i in range(w):
+            best = i
+            for j in range(i + 1, count):
+                if scores[j] > scores[best] or (scores[j] == scores[best] and order[j] < order[best]):
+                    best = j
+            a_best = order[best]
+            order[best] = order[i]
+            scores[best] = scores[i]
+            order[i] = a_best
+            slot_row[n] = b
+            _walk_slot(b, n, a_best, inode, fnode, iedge, fedge, node_count, minmax, root, leaf, out_action,
+                       fast_emb, store, state_in, cfg, tmp, MODE_GUMBEL, QNORM_SIBLINGS)
+            n += 1
+        sims_done[b] = k + w
+    return n
 
 
 def step_for(mode: int, qnorm: int):

@@ -77,6 +77,54 @@ def _check_float(name: str, value: Any, *, low: float | None = None, high: float
     return v
 
 
+class _Embeddings:
+    """How latent states travel between the tree's store (``buffers``, leaves ``[B * M, ...]``) and the model.
+
+    ``fast``: one float CPU tensor per node, moved by the compiled walk itself (``store``, gathered into
+    fresh ``inputs`` rows); otherwise the driver moves them with ``index_select`` / ``index_copy_``.
+    """
+
+    def __init__(self, buffers: list[torch.Tensor], spec: Any, single: bool, fast: bool, device: torch.device,
+                 tail: tuple[int, ...]) -> None:
+        self.buffers, self.spec, self.single, self.fast, self.device = buffers, spec, single, fast, device
+        self.on_cpu = device.type == "cpu"
+        self.tail = tail
+        if fast:
+            self.store = buffers[0].view(buffers[0].shape[0], -1).numpy()
+        else:
+            self.store = np.zeros((1, 1), dtype=np.float32)
+
+    def fresh_inputs(self, n: int) -> tuple[torch.Tensor | None, np.ndarray]:
+        """``n`` rows the walk fills with parents' states (``[n, *tail]`` and its ``[n, D]`` numpy view):
+        fresh each search, so a ``recurrent`` that keeps its input keeps what it saw."""
+        if not self.fast:
+            return None, np.zeros((max(n, 1), 1), dtype=np.float32)
+        t = torch.empty((n,) + self.tail, dtype=self.buffers[0].dtype)
+        return t, t.view(n, -1).numpy()
+
+    def gather(self, parent_flat: torch.Tensor) -> Any:
+        idx = parent_flat if self.on_cpu else parent_flat.to(self.device)
+        if self.single:
+            return self.buffers[0].index_select(0, idx)
+        return pytree.tree_unflatten([b.index_select(0, idx) for b in self.buffers], self.spec)
+
+    def scatter(self, leaf_flat: torch.Tensor, nxt: Any) -> None:
+        idx = leaf_flat if self.on_cpu else leaf_flat.to(self.device)
+        if self.single:
+            self.buffers[0].index_copy_(0, idx, nxt)
+        else:
+            for b, x in zip(self.buffers, pytree.tree_leaves(nxt), strict=True):
+                b.index_copy_(0, idx, x)
+
+
+def _answers(out: tuple, f32: bool) -> tuple[np.ndarray, ...]:
+    """``recurrent``'s reward, discount, logits and value as contiguous float32 numpy arrays (one compiled
+    specialisation of the walk whatever the model returns)."""
+    if f32:
+        return tuple(np.ascontiguousarray(x.numpy()) for x in out[:4])
+    return tuple(np.ascontiguousarray(x.float().cpu().numpy()) for x in out[:4])
+
+
 class _Search:
     """What both searches share: settings, seeding, root preparation and the simulation loop."""
 
@@ -97,6 +145,7 @@ class _Search:
         self._qnorm = _kernels.QNORM_TREE
         self._c1 = self._c2 = 1.0
         self._value_scale, self._maxvisit_init, self._rescale, self._mixed = 0.1, 50.0, True, True
+        self._rounds = False  # Gumbel: one model call per sequential-halving round
 
     # ------------------------------------------------------------------ randomness
     @property
@@ -279,75 +328,20 @@ class _Search:
             single = isinstance(state if all(given) else tree.embeddings, torch.Tensor)
 
             # ---------------------------------------------------------- simulations
-            leaf = np.zeros((5, B), dtype=np.int64)
-            actions = np.zeros((S, B), dtype=np.int64)  # one row per simulation: what recurrent saw stays
-            action_rows = torch.from_numpy(actions).unbind(0)
-            parent_flat_t = torch.from_numpy(leaf[3])
-            leaf_flat_t = torch.from_numpy(leaf[4])
-            on_cpu = device.type == "cpu"
-            tmp = np.zeros(A, dtype=np.float64)
-            nonfinite = np.zeros(1, dtype=np.int64)
-            dummy_f = np.zeros(B, dtype=np.float32)
-            dummy_l = np.zeros((B, A), dtype=np.float32)
             max_depth = M + 1 if self.max_depth is None else self.max_depth
             cfg = np.array([self._mode, self._qnorm, self._c1, self._c2, self._value_scale, self._maxvisit_init,
                             float(self._rescale), float(self._mixed), -1.0 if self.zero_sum else 1.0,
                             float(max_depth)], dtype=np.float64)
             root = np.stack([root_logits, root_prior, gumbel])
-            if fast:
-                d = int(np.prod(tails[0]))
-                store = buffers[0].view(B * M, d).numpy()
-                # a fresh input per simulation: recurrent may keep what it was given
-                inputs_t = torch.empty((S, B) + tails[0], dtype=buffers[0].dtype)
-                inputs = inputs_t.view(S, B, d).numpy()
-                input_rows = inputs_t.unbind(0)
-            else:
-                store = np.zeros((1, 1), dtype=np.float32)
-                inputs = np.zeros((S, 1, 1), dtype=np.float32)
-            step = _kernels.step_for(self._mode, self._qnorm)
             packs = (arrays["inode"], arrays["fnode"], arrays["iedge"], arrays["fedge"], node_count, minmax, root,
                      new_visits, considered, table)
-            step(*packs, False, dummy_f, dummy_f, dummy_l, dummy_f, leaf, actions[0],
-                 fast, store, inputs[0], inputs[0], True, 0, cfg, tmp, nonfinite)
-            checked = False
-            for k in range(S):
-                act = action_rows[k] if on_cpu else action_rows[k].to(device)
-                if fast:
-                    st = input_rows[k]
-                else:
-                    p_idx = parent_flat_t if on_cpu else parent_flat_t.to(device)
-                    if single:
-                        st = buffers[0].index_select(0, p_idx)
-                    else:
-                        st = pytree.tree_unflatten([b.index_select(0, p_idx) for b in buffers], spec)
-                out = recurrent(st, act)
-                if not checked:
-                    self._check_output(out, B, A, spec, buffers)
-                    f32 = all(x.dtype == torch.float32 for x in out[:4]) and on_cpu
-                    checked = True
-                reward, discount, logits, val, nxt = out
-                if fast:
-                    nxt_np = np.ascontiguousarray(nxt.reshape(B, -1).numpy())
-                else:
-                    l_idx = leaf_flat_t if on_cpu else leaf_flat_t.to(device)
-                    if single:
-                        buffers[0].index_copy_(0, l_idx, nxt)
-                    else:
-                        for b, x in zip(buffers, pytree.tree_leaves(nxt), strict=True):
-                            b.index_copy_(0, l_idx, x)
-                    nxt_np = inputs[0]
-                # contiguous copies where needed: one compiled specialisation whatever the model returns
-                if f32:
-                    r_np, d_np = np.ascontiguousarray(reward.numpy()), np.ascontiguousarray(discount.numpy())
-                    lg_np, v_np = np.ascontiguousarray(logits.numpy()), np.ascontiguousarray(val.numpy())
-                else:
-                    r_np = np.ascontiguousarray(reward.float().cpu().numpy())
-                    d_np = np.ascontiguousarray(discount.float().cpu().numpy())
-                    lg_np = np.ascontiguousarray(logits.float().cpu().numpy())
-                    v_np = np.ascontiguousarray(val.float().cpu().numpy())
-                k1 = k + 1 if k + 1 < S else k
-                step(*packs, True, r_np, d_np, lg_np, v_np, leaf, actions[k1],
-                     fast, store, inputs[k1], nxt_np, k + 1 < S, k + 1, cfg, tmp, nonfinite)
+            tmp = np.zeros(A, dtype=np.float64)
+            nonfinite = np.zeros(1, dtype=np.int64)
+            move = _Embeddings(buffers, spec, single, fast, device, tails[0] if fast else ())
+            if self._rounds:
+                self._simulate_rounds(recurrent, packs, move, B, A, S, cfg, tmp, nonfinite)
+            else:
+                self._simulate(recurrent, packs, move, B, A, S, cfg, tmp, nonfinite)
             if nonfinite[0]:
                 raise ValueError(f"recurrent returned a non-finite reward, discount or value (or NaN logits) at "
                                  f"{int(nonfinite[0])} of {B * S} leaves")
@@ -375,6 +369,90 @@ class _Search:
             )
 
     __call__ = search
+
+    # ------------------------------------------------------------------ the simulation loops
+    def _simulate(self, recurrent: Recurrent, packs: tuple, move: _Embeddings, B: int, A: int, S: int,
+                  cfg: np.ndarray, tmp: np.ndarray, nonfinite: np.ndarray) -> None:
+        """One simulation per model call, each for all ``B`` roots."""
+        leaf = np.zeros((5, B), dtype=np.int64)
+        actions = np.zeros((S, B), dtype=np.int64)  # one row per simulation: what recurrent saw stays
+        action_rows = torch.from_numpy(actions).unbind(0)
+        parent_flat_t = torch.from_numpy(leaf[3])
+        leaf_flat_t = torch.from_numpy(leaf[4])
+        dummy_f = np.zeros(B, dtype=np.float32)
+        dummy_l = np.zeros((B, A), dtype=np.float32)
+        inputs_t, flat_inputs = move.fresh_inputs(S * B)
+        fast, store, on_cpu, device = move.fast, move.store, move.on_cpu, move.device
+        if fast:
+            inputs = flat_inputs.reshape(S, B, -1)
+            input_rows = inputs_t.view((S, B) + move.tail).unbind(0)
+        else:
+            inputs = flat_inputs.reshape(1, 1, -1).repeat(S, axis=0)
+        step = _kernels.step_for(self._mode, self._qnorm)
+        step(*packs, False, dummy_f, dummy_f, dummy_l, dummy_f, leaf, actions[0],
+             fast, store, inputs[0], inputs[0], True, 0, cfg, tmp, nonfinite)
+        checked = False
+        f32 = False
+        for k in range(S):
+            act = action_rows[k] if on_cpu else action_rows[k].to(device)
+            st = input_rows[k] if fast else move.gather(parent_flat_t)
+            out = recurrent(st, act)
+            if not checked:
+                self._check_output(out, B, A, move.spec, move.buffers)
+                f32 = all(x.dtype == torch.float32 for x in out[:4]) and on_cpu
+                checked = True
+            if fast:
+                nxt_np = np.ascontiguousarray(out[4].reshape(B, -1).numpy())
+            else:
+                move.scatter(leaf_flat_t, out[4])
+                nxt_np = inputs[0]
+            r_np, d_np, lg_np, v_np = _answers(out, f32)
+            k1 = k + 1 if k + 1 < S else k
+            step(*packs, True, r_np, d_np, lg_np, v_np, leaf, actions[k1],
+                 fast, store, inputs[k1], nxt_np, k + 1 < S, k + 1, cfg, tmp, nonfinite)
+
+    def _simulate_rounds(self, recurrent: Recurrent, packs: tuple, move: _Embeddings, B: int, A: int, S: int,
+                         cfg: np.ndarray, tmp: np.ndarray, nonfinite: np.ndarray) -> None:
+        """One sequential-halving round per model call (Gumbel): up to ``considered`` leaves per root."""
+        W = max(1, min(A, self._max_considered()))
+        leaf = np.zeros((5, B * W), dtype=np.int64)
+        slot_row = np.zeros(B * W, dtype=np.int64)
+        actions = np.zeros(B * S, dtype=np.int64)  # consecutive slices per call: what recurrent saw stays
+        actions_t = torch.from_numpy(actions)
+        order = np.zeros(A, dtype=np.int64)
+        scores = np.zeros(A, dtype=np.float64)
+        sims_done = np.zeros(B, dtype=np.int64)
+        dummy_f = np.zeros(0, dtype=np.float32)
+        dummy_l = np.zeros((0, A), dtype=np.float32)
+        inputs_t, inputs = move.fresh_inputs(B * S)
+        fast, store, on_cpu, device = move.fast, move.store, move.on_cpu, move.device
+        step = _kernels.step_gumbel_rounds
+        off = 0
+        n = step(*packs, sims_done, 0, dummy_f, dummy_f, dummy_l, dummy_f, leaf, slot_row, actions,
+                 fast, store, inputs, inputs, True, cfg, tmp, order, scores, nonfinite)
+        checked = False
+        f32 = False
+        while n > 0:
+            act = actions_t[off:off + n]
+            act = act if on_cpu else act.to(device)
+            st = inputs_t[off:off + n] if fast else move.gather(torch.from_numpy(leaf[3, :n]))
+            out = recurrent(st, act)
+            if not checked:
+                self._check_output(out, n, A, move.spec, move.buffers)
+                f32 = all(x.dtype == torch.float32 for x in out[:4]) and on_cpu
+                checked = True
+            elif out[0].shape[0] != n:
+                self._check_output(out, n, A, move.spec, move.buffers)
+            if fast:
+                nxt_np = np.ascontiguousarray(out[4].reshape(n, -1).numpy())
+            else:
+                move.scatter(torch.from_numpy(leaf[4, :n]), out[4])
+                nxt_np = inputs
+            r_np, d_np, lg_np, v_np = _answers(out, f32)
+            off += n
+            rest = slice(off, None) if fast else slice(None)
+            n = step(*packs, sims_done, n, r_np, d_np, lg_np, v_np, leaf, slot_row, actions[off:],
+                     fast, store, inputs[rest], nxt_np, True, cfg, tmp, order, scores, nonfinite)
 
     # ------------------------------------------------------------------ helpers
     def _root_gumbel(self, B: int, A: int) -> np.ndarray:
@@ -505,6 +583,13 @@ class GumbelMuZeroSearch(_Search):
     With a warm start (``tree=``), sequential halving counts only this search's visits; the Q-values
     use everything the subtree holds.
 
+    A round of sequential halving visits each surviving root action once, down disjoint subtrees, so
+    with ``batched_rounds`` (the default) the whole round is one call of ``recurrent`` with up to
+    ``B * max_considered_actions`` rows: 50 simulations over 9 candidates take 19 model calls, not 50.
+    The tree is the one simulations taken one at a time build, but for one detail: a round's actions
+    are ranked by their scores at the round's start (the paper's halving), where mctx re-ranks after
+    each simulation (``batched_rounds=False`` reproduces mctx's visit counts exactly).
+
     Args:
         num_simulations: simulations per search.
         max_considered_actions: ``k`` of Gumbel-top-k.
@@ -512,6 +597,7 @@ class GumbelMuZeroSearch(_Search):
         value_scale, maxvisit_init: the σ transform's constants.
         rescale_values: rescale the completed Q to [0, 1] among a node's actions before σ.
         use_mixed_value: complete unvisited Q with the mixed value (else with the node's value).
+        batched_rounds: evaluate each sequential-halving round in one model call (see above).
         zero_sum: two players alternate; negate the model's discount so that values flip sign per ply.
         max_depth: the deepest a simulation walks (None: no limit beyond the tree).
         seed: seeds the search's ``torch.Generator``: same seed, same searches.
@@ -529,11 +615,15 @@ class GumbelMuZeroSearch(_Search):
         maxvisit_init: float = 50.0,
         rescale_values: bool = True,
         use_mixed_value: bool = True,
+        batched_rounds: bool = True,
         zero_sum: bool = False,
         max_depth: int | None = None,
         seed: int | None = 0,
     ) -> None:
         super().__init__(num_simulations=num_simulations, max_depth=max_depth, zero_sum=zero_sum, seed=seed)
+        if not isinstance(batched_rounds, bool):
+            raise ValueError(f"batched_rounds must be a bool, got {batched_rounds!r}")
+        self.batched_rounds = self._rounds = batched_rounds
         self.max_considered_actions = _check_int("max_considered_actions", max_considered_actions, 1)
         self.gumbel_scale = _check_float("gumbel_scale", gumbel_scale, low=0.0)
         self.value_scale = _check_float("value_scale", value_scale, low=0.0)
