@@ -24,7 +24,8 @@ D, H, SIMS, GAMMA = 64, 128, 50, 0.997
 
 NOTES = {
     "recede": "recede.planners.mcts: tree statistics in preallocated [B, M, A] arrays, walked by numba "
-              "(one compiled call per simulation for all B roots); pUCT = MuZeroSearch defaults (MuZero "
+              "(one compiled call per simulation for all B roots; Gumbel: one model call per sequential-halving "
+              "round, batched_rounds=True); pUCT = MuZeroSearch defaults (MuZero "
               "min-max Q over the tree, Dirichlet 0.25/0.3, temperature 1); Gumbel = GumbelMuZeroSearch "
               "defaults (16 considered actions, sigma 50/0.1).",
     "mctx": "mctx muzero_policy / gumbel_muzero_policy with their defaults, model and search jitted together "
@@ -70,8 +71,7 @@ class TorchModel:
         self.Ws, self.Wa = t["Wd1"][:D].contiguous(), t["Wd1"][D:].contiguous()
         self.bd1, self.Wd2, self.bd2 = t["bd1"], t["Wd2"], t["bd2"]
         self.Wp1, self.bp1, self.Wp2, self.bp2 = t["Wp1"], t["bp1"], t["Wp2"], t["bp2"]
-        self.reward = torch.zeros(B)
-        self.discount = torch.full((B,), GAMMA)
+        self._consts = {}  # batch size -> (reward, discount): one allocation per size, as a real model's buffers
         self.roots = torch.from_numpy(wl.roots[:B].copy())
 
     def predict(self, h):
@@ -90,18 +90,26 @@ class TorchModel:
     def recurrent(self, s, a):
         ns = self.dynamics(s, a)
         logits, value = self.predict(ns)
-        return self.reward, self.discount, logits, value, ns
+        n = s.shape[0]
+        consts = self._consts.get(n)
+        if consts is None:
+            import torch
+
+            consts = self._consts[n] = (torch.zeros(n), torch.full((n,), GAMMA))
+        return consts[0], consts[1], logits, value, ns
 
 
 # ----------------------------------------------------------------------------------------- recede
-def make_recede(wl: Workload, B: int, policy: str, *, deterministic: bool = False, seed: int = 0):
+def make_recede(wl: Workload, B: int, policy: str, *, deterministic: bool = False, seed: int = 0,
+                batched_rounds: bool = True):
     import torch
 
     from recede.planners.mcts import GumbelMuZeroSearch, MuZeroSearch
 
     model = TorchModel(wl, B)
     if policy == "gumbel":
-        search = GumbelMuZeroSearch(num_simulations=SIMS, seed=seed, **({"gumbel_scale": 0.0} if deterministic else {}))
+        search = GumbelMuZeroSearch(num_simulations=SIMS, seed=seed, batched_rounds=batched_rounds,
+                                    **({"gumbel_scale": 0.0} if deterministic else {}))
     else:
         kw = {"dirichlet_fraction": 0.0, "temperature": 0.0, "q_normalization": "siblings"} if deterministic else {}
         search = MuZeroSearch(num_simulations=SIMS, seed=seed, **kw)
@@ -175,6 +183,7 @@ def make_lightzero(wl: Workload, B: int, policy: str, *, deterministic: bool = F
         raise ValueError("the LightZero adapter runs pUCT (MuZeroMCTSCtree) only")
     model = TorchModel(wl, B)
     A = wl.A
+    zero_reward = model.recurrent(model.roots, torch.zeros(B, dtype=torch.int64))[0].unsqueeze(1)
 
     class Net:
         def eval(self):
@@ -184,7 +193,7 @@ def make_lightzero(wl: Workload, B: int, policy: str, *, deterministic: bool = F
             ns = model.dynamics(latent, action)
             logits, value = model.predict(ns)
             return EasyDict(latent_state=ns, policy_logits=logits, value=value.unsqueeze(1),
-                            reward=model.reward.unsqueeze(1))
+                            reward=zero_reward)
 
     cfg = EasyDict(dict(num_simulations=SIMS, pb_c_base=19652, pb_c_init=1.25, discount_factor=GAMMA,
                         root_dirichlet_alpha=0.3, root_noise_weight=0.25, value_delta_max=0.01,

@@ -10,8 +10,9 @@ searches/s (simulations/s = 50x) and the median of the per-round ratios recede /
 
 Before timing, a correctness check runs the same workload on both sides: the torch and JAX models
 agree, and with the noise switched off recede's visit counts equal mctx's (pUCT with mctx's
-parent-and-siblings Q normalisation, and Gumbel MuZero); LightZero (different unvisited-Q rule and
-min-max details) is compared on the root value and the most visited action.
+parent-and-siblings Q normalisation, and Gumbel MuZero with ``batched_rounds=False``; the
+default batched rounds rank a round's actions once, so a few rows may differ: reported); LightZero
+(different unvisited-Q rule and min-max details) is compared on the root value and the most visited action.
 
 Results: ``benchmarks/results/mcts_speed.{json,md}``.
 """
@@ -163,9 +164,10 @@ def correctness(peers, available: list[str], actions: list[int]) -> dict:
             res["model_max_abs_diff"] = float(max(np.abs(np.asarray(ns_j) - ns_t.numpy()).max(),
                                                   np.abs(np.asarray(o_j[:, :A]) - lg_t.numpy()).max(),
                                                   np.abs(np.asarray(o_j[:, A]) - v_t.numpy()).max()))
-            for policy in ("puct", "gumbel"):
-                mine = peers.make_recede(wl, B, policy, deterministic=True)(full=True)
-                theirs = peers.make_mctx(wl, B, policy, deterministic=True)(full=True)
+            for policy in ("puct", "gumbel", "gumbel-batched-rounds"):
+                kw = {"batched_rounds": policy != "gumbel"} if policy.startswith("gumbel") else {}
+                mine = peers.make_recede(wl, B, policy.split("-")[0], deterministic=True, **kw)(full=True)
+                theirs = peers.make_mctx(wl, B, policy.split("-")[0], deterministic=True)(full=True)
                 mv, tv = mine.visit_counts.numpy(), peers.mctx_visits(theirs)
                 res[f"{policy}_rows_equal_visits_vs_mctx"] = f"{int((mv == tv).all(1).sum())}/{B}"
                 same = int((mine.action.numpy() == np.asarray(theirs.action)).sum())

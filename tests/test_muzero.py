@@ -93,6 +93,56 @@ def test_replay_unroll_masks():
         assert (b.values[n, m + 1:] == 0).all() and (b.rewards[n, m:] == 0).all()
 
 
+def test_symmetry_augmentation_maps_boards_moves_and_policies_together():
+    from recede.envs._tictactoe import TicTacToeEnv, board_symmetries, tictactoe_minimax
+
+    S = board_symmetries()
+    assert len({tuple(p) for p in S}) == 8 and (S[0] == np.arange(9)).all()
+    # a symmetry maps a position's exact move values onto the image position's
+    board = np.array([1, 0, -1, 0, 1, 0, 0, 0, 0])
+    for perm in S:
+        img = board[perm]
+        inv = np.argsort(perm)
+        q, qi = tictactoe_minimax(board), tictactoe_minimax(img)
+        np.testing.assert_array_equal(np.nan_to_num(qi[inv], nan=9), np.nan_to_num(q, nan=9))
+    c = muzero_preset("tictactoe", "debug", unroll_steps=2, augment=True)
+    rep = MuZeroReplay(c, 9, symmetries=TicTacToeEnv().symmetries)
+    env = TicTacToeEnv()
+    o, _ = env.reset()
+    obs, moves = [o], [0, 4, 8]
+    for a in moves:
+        o, *_ = env.step(a)
+        obs.append(o)
+    pol = np.eye(9, dtype=np.float32)[moves]
+    rep.add(np.stack(obs), np.array(moves), np.zeros(3), pol, np.zeros(4), terminated=False)
+    b = rep.sample(256, np.random.default_rng(0))
+    images = set()
+    for n in range(256):
+        x, a0 = b.obs[n].numpy().reshape(3, 9), int(b.actions[n, 0])
+        # the sample is one stored position under one symmetry, with its move and policy mapped alike
+        matches = [(t, g) for t in range(3) for g in range(8)
+                   if np.array_equal(obs[t].reshape(3, 9)[:, S[g]], x)]
+        assert matches, "not a symmetric image of a stored position"
+        assert any(a0 == np.argsort(S[g])[moves[t]] for t, g in matches)
+        assert int(b.policies[n, 0].argmax()) == a0 and x[:2, a0].sum() == 0
+        images.add(x.tobytes())
+    assert len(images) > 8  # several positions under several symmetries
+    with pytest.raises(ValueError, match="symmetries"):
+        MuZero(config=muzero_preset("CartPole-v1", "debug", augment=True))
+
+
+def test_explore_moves_and_cosine_schedule():
+    c = muzero_preset("tictactoe", "debug", explore_moves=2, lr_schedule="cosine", lr_final=0.1, env_steps=200)
+    agent = MuZero(config=c)
+    assert agent.learning_rate() == pytest.approx(c.lr)
+    agent.train()
+    assert agent.env_steps >= 200 and agent.learning_rate() == pytest.approx(0.1 * c.lr)
+    assert agent.optim.param_groups[0]["lr"] < c.lr
+    for bad in (dict(explore_moves=-1), dict(lr_schedule="step"), dict(lr_final=2.0)):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            muzero_preset("tictactoe", "debug", **bad)
+
+
 # ------------------------------------------------------------------------------------ networks
 @pytest.mark.parametrize("shape,kind", [((4,), "mlp"), ((3, 3, 3), "conv")])
 def test_net_search_format_and_rows_independent(shape, kind):

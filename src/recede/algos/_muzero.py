@@ -20,6 +20,7 @@ per ply (:func:`n_step_targets` with ``zero_sum=True``).
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import time
 from collections.abc import Callable
@@ -74,6 +75,12 @@ class MuZeroConfig:
         replay_capacity: positions kept for sampling (the oldest games drop out).
         prioritized: prioritised replay on ``|root value - target|`` (with ``priority_alpha``, ``priority_beta``).
         value_loss_weight: the value loss's weight (MuZero Reanalyse: 0.25).
+        explore_moves: plies of each self-play episode whose action is the training search's noisy sample;
+            later plies take its noise-free best (AlphaZero's temperature drop). None: every ply samples.
+        augment: train on a random symmetry of each sampled position (the env's ``symmetries``: cell
+            permutations ``[G, A]`` of a board whose cells are the actions, as tic-tac-toe's).
+        lr_schedule: ``"constant"`` or ``"cosine"`` (from ``lr`` to ``lr * lr_final`` over ``env_steps``).
+        lr_final: the cosine schedule's last learning rate, as a fraction of ``lr``.
         net: :class:`~recede.models.MuZeroNetConfig` fields other than shapes.
         max_episode_steps: cut episodes here (None: the env's own limit).
         report_every: env steps between metric rows, evaluations and checkpoints.
@@ -106,6 +113,10 @@ class MuZeroConfig:
     priority_alpha: float = 0.6
     priority_beta: float = 0.4
     value_loss_weight: float = 0.25
+    explore_moves: int | None = None
+    augment: bool = False
+    lr_schedule: str = "constant"
+    lr_final: float = 0.1
     net: dict[str, Any] = field(default_factory=dict)
     max_episode_steps: int | None = None
     report_every: int = 2000
@@ -123,6 +134,12 @@ class MuZeroConfig:
             raise ValueError(f"discount must be in (0, 1], got {self.discount!r}")
         if self.updates_per_step < 0:
             raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step!r}")
+        if self.explore_moves is not None and (not isinstance(self.explore_moves, int) or self.explore_moves < 0):
+            raise ValueError(f"explore_moves must be None or an int >= 0, got {self.explore_moves!r}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+        if not 0.0 <= self.lr_final <= 1.0:
+            raise ValueError(f"lr_final must be in [0, 1], got {self.lr_final!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -231,9 +248,16 @@ class MuZeroReplay:
     search's ``policy [T, A]`` and ``root_value [T + 1]`` (the last: the bootstrap of the final state).
     """
 
-    def __init__(self, config: MuZeroConfig, num_actions: int, directory: str | os.PathLike | None = None) -> None:
+    def __init__(self, config: MuZeroConfig, num_actions: int, directory: str | os.PathLike | None = None,
+                 symmetries: np.ndarray | None = None) -> None:
         self.c = config
         self.A = num_actions
+        self.symmetries = None if symmetries is None else np.asarray(symmetries, np.int64)
+        if self.symmetries is not None:
+            if self.symmetries.ndim != 2 or self.symmetries.shape[1] != num_actions:
+                raise ValueError(f"symmetries must be cell permutations [G, A={num_actions}], got "
+                                 f"{self.symmetries.shape}")
+            self._inverse = np.argsort(self.symmetries, axis=1)
         self.buffer = ReplayBuffer(directory)
         self.games: list[dict[str, np.ndarray]] = []
         self.positions = 0
@@ -322,9 +346,23 @@ class MuZeroReplay:
             if term:  # an absorbing state after the end: reward 0 and value 0 are known targets
                 rmask[n, m:] = 1.0
                 vmask[n, m + 1:] = 1.0
+        if self.symmetries is not None:
+            obs, actions, policies = self._transform(obs, actions, policies, rng)
         t = torch.from_numpy
         return MuZeroBatch(t(obs), t(actions), t(rewards), t(values), t(policies), t(rmask), t(vmask), t(pmask),
                            t(weights.astype(np.float32)), np.stack([gi, ti], 1))
+
+    def _transform(self, obs: np.ndarray, actions: np.ndarray, policies: np.ndarray,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each sample under a random board symmetry: ``obs [N, C, H, W]`` cells, actions and policies alike."""
+        N = obs.shape[0]
+        g = rng.integers(0, len(self.symmetries), size=N)
+        perm, inv = self.symmetries[g], self._inverse[g]  # [N, A]
+        flat = obs.reshape(N, obs.shape[1], -1)
+        obs = np.take_along_axis(flat, perm[:, None, :], axis=2).reshape(obs.shape)
+        actions = np.take_along_axis(inv, actions, axis=1)
+        policies = np.take_along_axis(policies, perm[:, None, :], axis=2)
+        return np.ascontiguousarray(obs), actions, np.ascontiguousarray(policies)
 
     def update_priorities(self, index: np.ndarray, priorities: np.ndarray) -> None:
         if not self.c.prioritized:
@@ -422,6 +460,9 @@ class MuZero:
         probe = _make(c.env, c.max_episode_steps)
         self.num_actions = int(probe.action_space.n)
         self.obs_shape = tuple(int(x) for x in probe.observation_space.shape)
+        symmetries = getattr(probe.unwrapped, "symmetries", None) if c.augment else None
+        if c.augment and symmetries is None:
+            raise ValueError(f"augment=True needs an env with board symmetries; {c.env!r} has none")
         probe.close()
         torch.manual_seed(c.seed)
         self.net_config = MuZeroNetConfig(obs_shape=self.obs_shape, num_actions=self.num_actions, **c.net)
@@ -435,7 +476,8 @@ class MuZero:
         self._update_credit = 0.0
         self.last: dict[str, Any] = {}
         self.last_row: dict[str, Any] | None = None
-        self.replay = MuZeroReplay(c, self.num_actions, None if self.run is None else self.run.replay_dir)
+        self.replay = MuZeroReplay(c, self.num_actions, None if self.run is None else self.run.replay_dir,
+                                   symmetries=symmetries)
         if self.run is not None:
             if resume and self.run.has_checkpoint():
                 tensors, state = self.run.load_checkpoint()
@@ -487,6 +529,9 @@ class MuZero:
     def update(self) -> dict[str, Any]:
         """One gradient step on a sampled batch; returns the loss parts."""
         self.net.train()
+        lr = self.learning_rate()
+        for group in self.optim.param_groups:
+            group["lr"] = lr
         batch = self.replay.sample(self.config.batch_size, self.rng)
         loss, info = muzero_loss(self.net, batch, value_loss_weight=self.config.value_loss_weight)
         self.optim.zero_grad(set_to_none=True)
@@ -496,6 +541,14 @@ class MuZero:
         self.replay.update_priorities(batch.index, info.pop("priority"))
         self.updates += 1
         return info
+
+    def learning_rate(self) -> float:
+        """The learning rate at the current env step (``lr_schedule``)."""
+        c = self.config
+        if c.lr_schedule == "constant":
+            return c.lr
+        frac = min(self.env_steps / c.env_steps, 1.0)
+        return c.lr * (c.lr_final + (1.0 - c.lr_final) * 0.5 * (1.0 + math.cos(math.pi * frac)))
 
     def train(self, *, callback: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
         """Self-play and learn until ``config.env_steps`` (or ``max_minutes``); returns a summary.
@@ -526,6 +579,13 @@ class MuZero:
                 break
             res = self.search(obs, legal, training=True)
             acts = res.action.numpy()
+            if c.explore_moves is not None:
+                late = np.array([len(g["action"]) >= c.explore_moves for g in cur])
+                if late.any():  # the noise-free best: the top improved policy among the most visited
+                    visits = res.visit_counts
+                    top = visits == visits.max(dim=1, keepdim=True).values
+                    best = res.action_weights.masked_fill(~top, -1.0).argmax(dim=1).numpy()
+                    acts = np.where(late, best, acts)
             pol = res.action_weights.numpy()
             rv = res.root_value.numpy()
             done_rows = []

@@ -26,9 +26,23 @@ import gymnasium as gym
 import numpy as np
 
 __all__ = ["TicTacToeEnv", "tictactoe_minimax", "minimax_move", "tictactoe_winner", "tictactoe_render",
-           "TICTACTOE_LINES"]
+           "TICTACTOE_LINES", "board_symmetries"]
 
 TICTACTOE_LINES = ((0, 1, 2), (3, 4, 5), (6, 7, 8), (0, 3, 6), (1, 4, 7), (2, 5, 8), (0, 4, 8), (2, 4, 6))
+
+
+def board_symmetries(n: int = 3) -> np.ndarray:
+    """The 8 symmetries of an ``n x n`` board as cell permutations ``int64 [8, n*n]``.
+
+    Row ``g`` maps a board to its image: ``image[i] = board[perm[g, i]]`` (the identity first); a move
+    to cell ``a`` becomes the move to ``argsort(perm[g])[a]``.
+    """
+    idx = np.arange(n * n).reshape(n, n)
+    out = []
+    for k in range(4):
+        r = np.rot90(idx, k)
+        out += [r.reshape(-1), np.fliplr(r).reshape(-1)]
+    return np.stack(out).astype(np.int64)
 
 
 def _as_board(board: Any) -> tuple[int, ...]:
@@ -138,6 +152,7 @@ class TicTacToeEnv(gym.Env):
         self.render_mode = render_mode
         self.observation_space = gym.spaces.Box(0.0, 1.0, (3, 3, 3), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(9)
+        self.symmetries = board_symmetries(3)  # the game is invariant under them (see board_symmetries)
         self.board = np.zeros(9, dtype=np.int8)
         self.done = True
 
