@@ -152,10 +152,11 @@ class MuZeroConfig:
 
 MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "tictactoe": {
-        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=300_000, max_minutes=25.0,
-                        search="gumbel", num_simulations=16, max_considered_actions=9, eval_simulations=50,
-                        unroll_steps=5, td_steps=9, batch_size=128, lr=2e-3, updates_per_step=0.25,
-                        warmup_steps=2000, replay_capacity=50_000, report_every=10_000, eval_games=50,
+        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=60_000, max_minutes=25.0,
+                        search="gumbel", num_simulations=32, max_considered_actions=9, eval_simulations=50,
+                        unroll_steps=5, td_steps=9, batch_size=128, lr=2e-3, lr_schedule="cosine",
+                        updates_per_step=0.25, warmup_steps=2000, replay_capacity=50_000, value_loss_weight=1.0,
+                        explore_moves=4, augment=True, report_every=10_000, eval_games=50,
                         net=dict(kind="conv", latent=16, hidden=64, blocks=1, support_size=3)),
         "debug": dict(zero_sum=True, discount=1.0, num_envs=4, env_steps=80, search="gumbel", num_simulations=4,
                       max_considered_actions=4, eval_simulations=4, unroll_steps=3, td_steps=9, batch_size=16,
@@ -163,11 +164,14 @@ MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                       net=dict(kind="conv", latent=8, hidden=16, blocks=1, support_size=3)),
     },
     "CartPole-v1": {
-        "default": dict(discount=0.97, num_envs=8, env_steps=30_000, max_minutes=25.0, search="gumbel",
-                        num_simulations=16, max_considered_actions=2, eval_simulations=32, unroll_steps=5,
-                        td_steps=10, batch_size=256, lr=1e-3, updates_per_step=0.5, warmup_steps=1000,
-                        replay_capacity=30_000, report_every=2000, eval_games=10,
-                        net=dict(kind="mlp", latent=64, hidden=128, blocks=1, support_size=10)),
+        # pUCT, not Gumbel: with two actions, Gumbel's min-max rescaled Q turns every improved policy
+        # into a near one-hot on whichever Q is higher, however slightly (noisy policy targets); and
+        # gamma 0.997: at 0.97 the cart drifts off the track at ~220 steps, beyond the value's horizon
+        "default": dict(discount=0.997, num_envs=8, env_steps=30_000, max_minutes=25.0, search="muzero",
+                        num_simulations=25, max_considered_actions=2, eval_simulations=32, unroll_steps=5,
+                        td_steps=10, batch_size=256, lr=1e-3, lr_schedule="cosine", updates_per_step=0.5,
+                        warmup_steps=1000, replay_capacity=30_000, value_loss_weight=1.0, report_every=2000,
+                        eval_games=10, net=dict(kind="mlp", latent=64, hidden=128, blocks=1, support_size=20)),
         "debug": dict(discount=0.97, num_envs=2, env_steps=60, search="gumbel", num_simulations=4,
                       max_considered_actions=2, eval_simulations=4, unroll_steps=3, td_steps=5, batch_size=16,
                       updates_per_step=0.25, warmup_steps=20, replay_capacity=1000, report_every=30, eval_games=1,

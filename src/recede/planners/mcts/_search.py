@@ -120,9 +120,12 @@ class _Embeddings:
 def _answers(out: tuple, f32: bool) -> tuple[np.ndarray, ...]:
     """``recurrent``'s reward, discount, logits and value as contiguous float32 numpy arrays (one compiled
     specialisation of the walk whatever the model returns)."""
+    r, d, lg, v = out[0], out[1], out[2], out[3]
     if f32:
-        return tuple(np.ascontiguousarray(x.numpy()) for x in out[:4])
-    return tuple(np.ascontiguousarray(x.float().cpu().numpy()) for x in out[:4])
+        return (np.ascontiguousarray(r.numpy()), np.ascontiguousarray(d.numpy()),
+                np.ascontiguousarray(lg.numpy()), np.ascontiguousarray(v.numpy()))
+    return (np.ascontiguousarray(r.float().cpu().numpy()), np.ascontiguousarray(d.float().cpu().numpy()),
+            np.ascontiguousarray(lg.float().cpu().numpy()), np.ascontiguousarray(v.float().cpu().numpy()))
 
 
 class _Search:
