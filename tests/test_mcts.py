@@ -446,7 +446,8 @@ def test_temperature_zero_takes_the_most_visited():
     assert torch.equal(r.action, r.visit_counts.argmax(1))
 
 
-def test_structured_state_and_float64_model_match_the_tensor_path():
+@pytest.mark.parametrize("name", list(SEARCHES))
+def test_structured_state_and_float64_model_match_the_tensor_path(name):
     """A dict state (moved with torch ops) gives the tree that a plain tensor state (compiled path) gives."""
     model = TableModel(3, seed=10, actions=3)
     lg, v, s = model.root()
@@ -455,8 +456,8 @@ def test_structured_state_and_float64_model_match_the_tensor_path():
         r, d, lgs, val, nxt = model(state["x"], action)
         return r.double(), d.double(), lgs.double(), val.double(), {"x": nxt, "aux": nxt * 2}
 
-    plain = SEARCHES["muzero"](20)(model, lg, v, s)
-    structured = SEARCHES["muzero"](20)(dict_model, lg, v, {"x": s, "aux": s * 2})
+    plain = SEARCHES[name](20)(model, lg, v, s)
+    structured = SEARCHES[name](20)(dict_model, lg, v, {"x": s, "aux": s * 2})
     assert torch.equal(plain.visit_counts, structured.visit_counts)
     assert torch.allclose(plain.qvalues, structured.qvalues)
     assert torch.equal(structured.tree.embeddings["aux"], 2 * structured.tree.embeddings["x"])
