@@ -138,10 +138,6 @@ def test_explore_moves_and_cosine_schedule():
     agent.train()
     assert agent.env_steps >= 200 and agent.learning_rate() == pytest.approx(0.1 * c.lr)
     assert agent.optim.param_groups[0]["lr"] < c.lr
-    # a wall-clock budget that runs out first ends the schedule as well: half the minutes, half the cosine
-    timed = MuZero(config=muzero_preset("tictactoe", "debug", lr_schedule="cosine", lr_final=0.0, max_minutes=2.0))
-    timed.train_seconds = 60.0
-    assert timed.learning_rate() == pytest.approx(0.5 * c.lr)
     for bad in (dict(explore_moves=-1), dict(lr_schedule="step"), dict(lr_final=2.0)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             muzero_preset("tictactoe", "debug", **bad)

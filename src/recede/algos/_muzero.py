@@ -79,8 +79,7 @@ class MuZeroConfig:
             later plies take its noise-free best (AlphaZero's temperature drop). None: every ply samples.
         augment: train on a random symmetry of each sampled position (the env's ``symmetries``: cell
             permutations ``[G, A]`` of a board whose cells are the actions, as tic-tac-toe's).
-        lr_schedule: ``"constant"`` or ``"cosine"`` (from ``lr`` to ``lr * lr_final`` over ``env_steps``, or
-            over ``max_minutes`` of training where that budget runs out first).
+        lr_schedule: ``"constant"`` or ``"cosine"`` (from ``lr`` to ``lr * lr_final`` over ``env_steps``).
         lr_final: the cosine schedule's last learning rate, as a fraction of ``lr``.
         net: :class:`~recede.models.MuZeroNetConfig` fields other than shapes.
         max_episode_steps: cut episodes here (None: the env's own limit).
@@ -552,10 +551,7 @@ class MuZero:
         c = self.config
         if c.lr_schedule == "constant":
             return c.lr
-        frac = self.env_steps / c.env_steps
-        if c.max_minutes is not None:  # a wall-clock budget that ends first ends the schedule too
-            frac = max(frac, self.train_seconds / (60.0 * c.max_minutes))
-        frac = min(frac, 1.0)
+        frac = min(self.env_steps / c.env_steps, 1.0)
         return c.lr * (c.lr_final + (1.0 - c.lr_final) * 0.5 * (1.0 + math.cos(math.pi * frac)))
 
     def train(self, *, callback: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
