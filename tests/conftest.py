@@ -16,6 +16,15 @@ settings.register_profile("default", max_examples=25)
 settings.register_profile("thorough", max_examples=400)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One intra-op thread for a module of tiny-model tests: faster on a shared machine, reproducible reductions."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 PLANNERS = ["rs", "cem", "icem", "mppi", "grad", "refined"]
 SAMPLERS = ["rs", "cem", "icem", "mppi"]
 

@@ -14,14 +14,7 @@ from recede.algos._muzero import MuZeroReplay
 from recede.cli import cli
 from recede.models import MuZeroNet, MuZeroNetConfig, h_inverse, h_transform, scalar_to_support, support_to_scalar
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    # tiny networks: one intra-op thread is fastest and does not oversubscribe a shared machine
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _last_json(output: str) -> dict:

@@ -20,13 +20,7 @@ from recede.algos import PETS, load_agent, pets_preset
 from recede.cli import cli
 from recede.envs import make
 
-
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_learn_in_memory_collects_seed_then_mpc_episodes():

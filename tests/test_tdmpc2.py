@@ -12,14 +12,7 @@ from recede.data import Episode, ReplayBuffer
 from recede.models import TDMPC2_SIZES, QEnsemble, SimNorm, TDMPC2Model, TDMPC2ModelConfig, TwoHot, WorldModel
 from recede.models._tdmpc2_layers import mlp
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # tiny models: one intra-op thread is faster on a shared machine, and reductions are reproducible
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def debug_model(obs_dim: int = 5, action_dim: int = 2, **kw) -> TDMPC2Model:
