@@ -41,12 +41,12 @@ TASKS = {
 
 
 def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
-        eval_every: int, preset: str, device: str, final_eval: int = 0) -> dict:
+        eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "sample") -> dict:
     from recede.algos import TDMPC2, tdmpc2_preset
 
     torch.set_num_threads(threads)
     spec = TASKS[task]
-    overrides = dict(seed=seed, steps=steps, eval_every=eval_every)
+    overrides = dict(seed=seed, steps=steps, eval_every=eval_every, execute=execute)
     if seed_steps is not None:
         overrides["seed_steps"] = seed_steps
     agent = TDMPC2(spec["env"], config=tdmpc2_preset(spec["env"], preset, **overrides), device=device)
@@ -77,7 +77,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
     mpc = [r for r in train if r["kind"] == "mpc"]
     final = float(evals[-1]["ret"]) if evals else float(np.mean([r["ret"] for r in train[-2:]]))
     return {
-        "task": task, "env": spec["env"], "seed": seed, "preset": preset, "steps_target": steps,
+        "task": task, "env": spec["env"], "seed": seed, "preset": preset, "execute": execute, "steps_target": steps,
         "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
         "stopped_early": stopped_early, "final_return": final, "final_eval_returns": final_evals,
         "final_return_source": "eval" if evals else "mean of last 2 training episodes",
@@ -136,7 +136,7 @@ def report() -> None:
         for r in mine:
             train = [x for x in r["rows"] if x["kind"] != "eval"]
             ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=3,
-                    label=f"recede small, seed {r['seed']} (train episodes)")
+                    label=f"recede small, seed {r['seed']}, acts with {r.get('execute', 'mean')} (train episodes)")
             ev = [x for x in r["rows"] if x["kind"] == "eval"]
             if ev:
                 ax.plot([x["env_steps"] for x in ev], [x["ret"] for x in ev], "k*", ms=8)
@@ -147,7 +147,7 @@ def report() -> None:
         ax.set_ylabel("episode return")
         ax.legend(fontsize=7)
         for r in mine:
-            table.append(dict(task=task, seed=r["seed"], env_steps=r["env_steps"], final_return=r["final_return"],
+            table.append(dict(task=task, seed=r["seed"], execute=r.get("execute", "mean"), env_steps=r["env_steps"], final_return=r["final_return"],
                               source=r["final_return_source"], target=spec["target"],
                               tdmpc2_published=_at(refs["tdmpc2"], r["env_steps"]),
                               tdmpc1_published=_at(refs["tdmpc1"], r["env_steps"]),
@@ -161,11 +161,11 @@ def report() -> None:
     def f(x: float | None, nd: int = 1) -> str:
         return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
-    lines = ["| task | seed | env steps | return | (from) | target | TD-MPC2 published | TD-MPC published |"
+    lines = ["| task | seed | acts with | env steps | return | (from) | target | TD-MPC2 published | TD-MPC published |"
              " env steps/s | plan ms | update ms | wall min | stopped early |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in table:
-        lines.append(f"| {t['task']} | {t['seed']} | {t['env_steps']} | {f(t['final_return'])} | {t['source']} | "
+        lines.append(f"| {t['task']} | {t['seed']} | {t['execute']} | {t['env_steps']} | {f(t['final_return'])} | {t['source']} | "
                      f"{f(t['target'], 0)} | {f(t['tdmpc2_published'])} | {f(t['tdmpc1_published'])} | "
                      f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
                      f"{f(t['wall_min'])} | {t['stopped_early']} |")
@@ -174,7 +174,8 @@ def report() -> None:
         "the TD-MPC2 repository's results (TD-MPC's own curves for the TD-MPC column); – where the "
         "published curve has no point within 2.5k steps (TD-MPC2's curves are sampled every 100k; TD-MPC's "
         "every 20k). Published: TD-MPC at 20k reacher-easy 536; TD-MPC2 at 100k reacher-easy 937, "
-        "cartpole-balance 998.\n\n" + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
+        "cartpole-balance 998. Acts with: `sample` = one elite drawn by its MPPI weight (TD-MPC2), `mean` = "
+        "the weighted mean.\n\n" + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
     print("\n".join(lines))
 
 
@@ -191,6 +192,8 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--preset", default="small", choices=["small", "default", "debug"])
     p.add_argument("--device", default="cpu")
+    p.add_argument("--execute", default="sample", choices=["sample", "mean"],
+                   help="act with an elite drawn by its MPPI weight (TD-MPC2) or with the weighted mean")
     p.add_argument("--report", action="store_true")
     a = p.parse_args()
     if a.report:
@@ -199,9 +202,10 @@ def main() -> None:
     if a.task is None:
         p.error("--task is required (or --report)")
     res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
-              a.final_eval)
+              a.final_eval, a.execute)
     RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / f"tdmpc2_{a.task}_s{a.seed}.json"
+    tag = "" if a.execute == "sample" else f"_{a.execute}"
+    out = RESULTS / f"tdmpc2_{a.task}{tag}_s{a.seed}.json"
     out.write_text(json.dumps(res, indent=2, default=float) + "\n")
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
 

@@ -160,6 +160,39 @@ def test_mppi_elites_and_update_std() -> None:
     torch.testing.assert_close(p.shift(res.state).std, torch.full((2, 6, 2), 0.5))
 
 
+def test_mppi_execute_sample_draws_a_candidate_by_its_weight() -> None:
+    """TD-MPC2 acts with one elite drawn by weight: the executed sequence is a candidate of the last
+    iteration, chosen as often as its weight says; the warm start stays the weighted mean."""
+    seen: list[torch.Tensor] = []
+
+    def objective(actions: torch.Tensor) -> torch.Tensor:  # the 3 policy candidates score 0, ln 2, ln 5
+        seen.append(actions)
+        return torch.log(torch.tensor([[1.0, 2.0, 5.0, 0.0]]))  # the Gaussian sample: -inf, never an elite
+
+    fixed = torch.tensor([-0.5, 0.1, 0.7])[None, :, None, None].expand(1, 3, 2, 1)
+    p = MPPI(horizon=2, samples=4, policy_samples=3, elites=3, temperature=1.0, execute="sample",
+             action_low=-1.0, action_high=1.0, action_dim=1, seed=3)
+
+    class WithPolicy:
+        has_policy = True
+
+        def propose(self, n, generator):
+            return fixed.clone()
+
+        def __call__(self, actions):
+            return objective(actions)
+
+    counts = torch.zeros(3)
+    for _ in range(800):
+        res = p.plan(WithPolicy(), p.init(1))
+        i = (fixed[0, :, 0, 0] - res.action[0, 0]).abs().argmin()
+        torch.testing.assert_close(res.actions[0], fixed[0, i])
+        counts[i] += 1
+        torch.testing.assert_close(res.state.mean[0, :, 0], torch.full((2,), (-0.5 + 0.2 + 3.5) / 8))
+    torch.testing.assert_close(counts / counts.sum(), torch.tensor([1.0, 2.0, 5.0]) / 8, atol=0.04, rtol=0)
+    assert len(seen) == 800
+
+
 # ------------------------------------------------------------------------ iCEM
 @pytest.mark.parametrize("h", [8, 15, 30])
 @pytest.mark.parametrize("beta", [0.0, 1.0, 2.0, 3.0])
@@ -433,6 +466,7 @@ def test_init_warm_start_and_dtype() -> None:
         (lambda: MPPI(horizon=3, noise_std=-0.1, action_low=-1, action_high=1), "noise_std"),
         (lambda: MPPI(horizon=3, noise_std=[0.1, 0.2, 0.3], action_low=[-1, 0], action_high=1), "noise_std"),
         (lambda: MPPI(horizon=3, samples=10, policy_samples=10, action_low=-1, action_high=1), "policy_samples"),
+        (lambda: MPPI(horizon=3, execute="best", action_low=-1, action_high=1), "execute"),
         (lambda: CEM(horizon=3, action_low=1.0, action_high=1.0), "action_low"),
         (lambda: CEM(horizon=3, action_low=[0.0, 2.0], action_high=[1.0, 1.0]), "action_low"),
         (lambda: CEM(horizon=3, action_low=[0.0, 0.0], action_high=[1.0, 1.0, 1.0]), "action_low"),

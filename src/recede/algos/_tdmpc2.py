@@ -18,9 +18,9 @@ Two conventions worth knowing:
 - **Temperature.** Our MPPI weighs ``exp(R / temperature)``; TD-MPC2's ``temperature=0.5`` multiplies the
   advantage, so the same search is ``temperature=2.0`` here.
 
-TD-MPC2 executes one elite sampled by its weight plus ``std``-scaled exploration noise; the spine's MPPI
-returns the weighted mean and the refit ``std``, so the recipe executes ``mean + std·ε`` (training) or the
-mean (evaluation).
+As TD-MPC2, the recipe executes one elite drawn by its MPPI weight (``execute="sample"``; the warm start is
+the weighted mean), plus ``std``-scaled exploration noise while training; ``execute="mean"`` acts with the
+weighted mean instead.
 """
 
 from __future__ import annotations
@@ -75,6 +75,8 @@ class TDMPC2Config:
         samples, policy_samples, elites, iterations: MPPI's budget (TD-MPC2: 512, 24, 64, 6).
         temperature: MPPI's ``λ`` (weights ``∝ exp(R/λ)``): TD-MPC2's 0.5 multiplier is 2.0 here.
         std_min, std_max: clamp of MPPI's refit std; a fresh step starts at ``std_max``.
+        execute: ``"sample"`` acts with one elite drawn by its MPPI weight (TD-MPC2, also when evaluating);
+            ``"mean"`` with the weighted mean.
         explore: add ``std``-scaled Gaussian noise to executed actions while training.
         eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
         eval_episodes: episodes per evaluation.
@@ -109,6 +111,7 @@ class TDMPC2Config:
     temperature: float = 2.0
     std_min: float = 0.05
     std_max: float = 2.0
+    execute: str = "sample"
     explore: bool = True
     eval_every: int = 0
     eval_episodes: int = 1
@@ -161,7 +164,8 @@ def tdmpc2_planner(config: TDMPC2Config, action_dim: int) -> MPPI:
     c = config
     return MPPI(horizon=c.horizon, samples=c.samples, iterations=c.iterations, temperature=c.temperature,
                 noise_std=c.std_max, action_low=-1.0, action_high=1.0, action_dim=action_dim, elites=c.elites,
-                update_std=True, std_min=c.std_min, std_max=c.std_max, policy_samples=c.policy_samples, seed=c.seed)
+                update_std=True, std_min=c.std_min, std_max=c.std_max, policy_samples=c.policy_samples,
+                execute=c.execute, seed=c.seed)
 
 
 def heuristic_discount(episode_length: int, *, denom: float = 5.0, low: float = 0.95, high: float = 0.995) -> float:

@@ -39,6 +39,9 @@ class MPPI(ShootingPlanner):
         std_min, std_max: clamp on the refit std (TD-MPC2: 0.05 and 2).
         policy_samples: how many of the ``samples`` candidates come from rolling the model's policy prior
             (the objective's ``propose``); they are drawn once per step and re-evaluated each iteration.
+        execute: what the plan's ``action``/``actions`` are: ``"mean"``, the weighted mean (MPPI), or
+            ``"sample"``, one candidate of the last iteration drawn with probability equal to its weight
+            (TD-MPC2 acts so). The warm start (``state``) is the weighted mean either way.
     """
 
     _std_name = "noise_std"
@@ -59,6 +62,7 @@ class MPPI(ShootingPlanner):
         std_min: float = 0.05,
         std_max: float = 2.0,
         policy_samples: int = 0,
+        execute: str = "mean",
         seed: int | None = 0,
         callback: Callback | None = None,
     ) -> None:
@@ -72,7 +76,10 @@ class MPPI(ShootingPlanner):
             raise ValueError(f"policy_samples must be an int in [0, samples={samples}), got {policy_samples!r}")
         if not 0 < std_min <= std_max:
             raise ValueError(f"need 0 < std_min <= std_max, got std_min={std_min}, std_max={std_max}")
+        if execute not in ("mean", "sample"):
+            raise ValueError(f"execute must be 'mean' or 'sample', got {execute!r}")
         self.temperature, self.elites, self.update_std = float(temperature), elites, update_std
+        self.execute = execute
         self.std_min, self.std_max, self.policy_samples = float(std_min), float(std_max), policy_samples
 
     @torch.no_grad()
@@ -108,7 +115,11 @@ class MPPI(ShootingPlanner):
             predicted = torch.where(torch.isfinite(returns).any(dim=1), predicted,
                                     torch.full_like(predicted, float("-inf")))
             self._notify(i, returns=returns, weights=w, mean=mean, std=std)
-        actions = self._finite_or(mean, state.mean)
+        chosen = mean
+        if self.execute == "sample":
+            pick = torch.multinomial(w, 1, generator=self.generator(mean.device))  # [B, 1]
+            chosen = take(samples, pick)[:, 0]
+        actions = self._finite_or(chosen, state.mean)
         return PlanResult(action=actions[:, 0], actions=actions, predicted_return=predicted, nonfinite=nonfinite,
                           evaluations=self.samples * self.iterations, state=GaussianState(mean=mean, std=std))
 
