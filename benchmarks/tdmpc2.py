@@ -147,7 +147,8 @@ def report() -> None:
         ax.set_ylabel("episode return")
         ax.legend(fontsize=7)
         for r in mine:
-            table.append(dict(task=task, seed=r["seed"], execute=r.get("execute", "mean"), env_steps=r["env_steps"], final_return=r["final_return"],
+            table.append(dict(task=task, seed=r["seed"], execute=r.get("execute", "mean"), env_steps=r["env_steps"],
+                              final_return=r["final_return"],
                               source=r["final_return_source"], target=spec["target"],
                               tdmpc2_published=_at(refs["tdmpc2"], r["env_steps"]),
                               tdmpc1_published=_at(refs["tdmpc1"], r["env_steps"]),
@@ -165,7 +166,8 @@ def report() -> None:
              " env steps/s | plan ms | update ms | wall min | stopped early |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in table:
-        lines.append(f"| {t['task']} | {t['seed']} | {t['execute']} | {t['env_steps']} | {f(t['final_return'])} | {t['source']} | "
+        lines.append(f"| {t['task']} | {t['seed']} | {t['execute']} "
+                     f"| {t['env_steps']} | {f(t['final_return'])} | {t['source']} | "
                      f"{f(t['target'], 0)} | {f(t['tdmpc2_published'])} | {f(t['tdmpc1_published'])} | "
                      f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
                      f"{f(t['wall_min'])} | {t['stopped_early']} |")

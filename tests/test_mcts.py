@@ -463,6 +463,31 @@ def test_structured_state_and_float64_model_match_the_tensor_path(name):
     assert torch.equal(structured.tree.embeddings["aux"], 2 * structured.tree.embeddings["x"])
 
 
+@pytest.mark.parametrize("name", list(SEARCHES))
+def test_strided_expanded_and_noncontiguous_answers_read_as_their_values(name):
+    """The walk reads the model's answers in place (addresses and strides): a broadcast reward, logits and
+    value sliced out of one output, a non-contiguous next state and a float64 reward all give the tree
+    that contiguous float32 answers give."""
+    model = TableModel(3, seed=12, actions=4, horizon=4)
+    lg, v, s = model.root()
+
+    def strided(state, action):
+        r, d, lgs, val, nxt = model(state, action)
+        n = r.shape[0]
+        packed = torch.cat([lgs, val[:, None]], dim=1)  # one [n, A + 1] output: both views are strided
+        wide = torch.cat([nxt, nxt], dim=1)[:, ::2]  # [n, 1] with stride 2
+        reward = r.double() if n % 2 else r
+        disc = d[:1].expand(n) if bool((d == d[0]).all()) else d  # stride 0 where it is constant
+        return reward, disc, packed[:, :4], packed[:, 4], wide
+
+    plain = SEARCHES[name](30)(model, lg, v, s)
+    other = SEARCHES[name](30)(strided, lg, v, s)
+    assert torch.equal(plain.visit_counts, other.visit_counts)
+    assert torch.equal(plain.tree.node_visits, other.tree.node_visits)
+    torch.testing.assert_close(plain.qvalues, other.qvalues)
+    torch.testing.assert_close(plain.tree.embeddings, other.tree.embeddings)
+
+
 def test_max_depth_limits_the_walk():
     model = TableModel(2, seed=12, actions=2, horizon=6)
     r = MuZeroSearch(num_simulations=20, max_depth=2, dirichlet_fraction=0.0)(model, *model.root())

@@ -28,7 +28,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import carray, njit, types
+from numba.extending import intrinsic
 
 __all__ = ["step_for", "step_gumbel_rounds", "extract_subtree", "sequence_of_considered_visits",
            "considered_visits_table", "recompute_minmax", "root_summary", "MODE_PUCT", "MODE_GUMBEL", "QNORM_TREE",
@@ -176,30 +177,58 @@ def _select_puct(b, n, is_root, node_visits, node_values, children_visits, child
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts, children_values,
-                            prior_logits, prior, root_prior, raw_values, node_values, value_scale,
-                            maxvisit_init, rescale, mixed, tmp):
+                            prior_logits, prior, raw_values, node_values, value_scale, maxvisit_init, rescale, mixed,
+                            tmp):
+    """``argmax(π'(a) - N(n, a) / (1 + N(n)))``, ``π' = softmax(logits + σ(q̂))``: :func:`_completed_q`'s
+    arithmetic, fused into fewer passes over the actions (this runs at every level of every walk)."""
     A = children_visits.shape[2]
-    _completed_q(b, n, False, children_visits, children_rewards, children_discounts, children_values,
-                 prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
-                 rescale, mixed, tmp)
-    m = -np.inf
     sum_visits = 0
+    max_visit = 0
+    sum_probs = 0.0
+    weighted = 0.0
     for a in range(A):
-        sum_visits += children_visits[b, n, a]
+        nv = children_visits[b, n, a]
+        sum_visits += nv
+        if nv > max_visit:
+            max_visit = nv
+        if nv > 0:
+            q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
+            tmp[a] = q
+            pr = max(_TINY, np.float64(prior[b, n, a]))
+            sum_probs += pr
+            weighted += pr * q
+    if mixed:
+        if sum_visits > 0:
+            weighted /= sum_probs
+        value = (raw_values[b, n] + sum_visits * weighted) / (sum_visits + 1)
+    else:
+        value = node_values[b, n]
+    lo = np.inf
+    hi = -np.inf
+    for a in range(A):
+        if children_visits[b, n, a] <= 0:
+            tmp[a] = value
+        q = tmp[a]
+        if q < lo:
+            lo = q
+        if q > hi:
+            hi = q
+    scale = (maxvisit_init + max_visit) * value_scale
+    den = max(hi - lo, _EPS)
+    m = -np.inf
+    for a in range(A):
         lg = prior_logits[b, n, a]
         if lg != -np.inf:
-            z = lg + tmp[a]
+            z = lg + (scale * (tmp[a] - lo) / den if rescale else scale * tmp[a])
+            tmp[a] = z
             if z > m:
                 m = z
     tot = 0.0
     for a in range(A):
-        lg = prior_logits[b, n, a]
-        if lg != -np.inf:
-            e = math.exp(lg + tmp[a] - m)
+        if prior_logits[b, n, a] != -np.inf:
+            e = math.exp(tmp[a] - m)
             tmp[a] = e
             tot += e
-        else:
-            tmp[a] = 0.0
     best = -np.inf
     best_a = -1
     for a in range(A):
@@ -243,6 +272,40 @@ def _select_gumbel_root(b, sim, children_visits, children_rewards, children_disc
     return best_a
 
 
+# --------------------------------------------------------------------------------------- model answers
+@intrinsic
+def _f32_at(typingctx, address):
+    """The int64 ``address`` as a float32 pointer (for viewing a CPU tensor's memory)."""
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(signature.return_type))
+
+    return types.CPointer(types.float32)(types.int64), codegen
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _view(address, n, m, s0, s1):
+    """``[n, m]`` float32 view of memory at ``address`` with element strides ``(s0, s1)``."""
+    span = 0 if n == 0 or m == 0 else 1 + (n - 1) * s0 + (m - 1) * s1
+    base = carray(_f32_at(address), (span,))
+    return np.lib.stride_tricks.as_strided(base, shape=(n, m), strides=(s0 * 4, s1 * 4))
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _answer_views(answers, n, A, D):
+    """The model's ``n`` answers, read in place from torch's float32 CPU memory.
+
+    ``answers`` int64: addresses and element strides ``(reward, stride, discount, stride, logits,
+    stride0, stride1, value, stride, next_state)``; ``next_state`` is ``[n, D]`` C-contiguous (``D = 0``:
+    not read). Returns ``reward, discount [n, 1], logits [n, A], value [n, 1], next_state [n, D]``.
+    """
+    r = _view(answers[0], n, 1, answers[1], 1)
+    d = _view(answers[2], n, 1, answers[3], 1)
+    lg = _view(answers[4], n, A, answers[5], answers[6])
+    v = _view(answers[7], n, 1, answers[8], 1)
+    ns = _view(answers[9], n, D, D, 1)
+    return r, d, lg, v, ns
+
+
 # --------------------------------------------------------------------------------------- one simulation
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount, in_logits,
@@ -268,9 +331,9 @@ def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_r
         dst = leaf[4, s]
         for j in range(store.shape[1]):
             store[dst, j] = next_state[s, j]
-    r = np.float64(in_reward[s])
-    d = np.float64(in_discount[s]) * discount_sign
-    v = np.float64(in_value[s])
+    r = np.float64(in_reward[s, 0])
+    d = np.float64(in_discount[s, 0]) * discount_sign
+    v = np.float64(in_value[s, 0])
     bad = not (math.isfinite(r) and math.isfinite(d) and math.isfinite(v))
     if bad:
         r = 0.0 if not math.isfinite(r) else r
@@ -377,8 +440,8 @@ def _walk_slot(b, s, a, inode, fnode, iedge, fedge, node_count, minmax, root, le
                              root_prior, minmax, qnorm, cfg[2], cfg[3])
         else:
             a = _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts,
-                                        children_values, prior_logits, prior, root_prior, raw_values,
-                                        node_values, cfg[4], cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, tmp)
+                                        children_values, prior_logits, prior, raw_values, node_values, cfg[4],
+                                        cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, tmp)
     if c < 0:
         c = node_count[b]
         node_count[b] = c + 1
@@ -410,9 +473,11 @@ def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits,
     * ``leaf [5, B]`` int64: parent, action, leaf node, and the flat embedding indices
       ``b * M + parent`` and ``b * M + leaf``; ``out_action [B]`` receives the actions to evaluate;
     * ``cfg`` float64: (unused), (unused), c1, c2, value_scale, maxvisit_init, rescale, mixed,
-      discount_sign, max_depth.
+      discount_sign, max_depth;
+    * the model's answers ``in_reward, in_discount [B, 1]``, ``in_logits [B, A]``, ``in_value [B, 1]``
+      (the entry points view them in torch's memory, see :func:`_answer_views`).
 
-    With ``fast_emb`` the embeddings are one float tensor: ``next_state [B, D]`` (the model's answer)
+    With ``fast_emb`` the embeddings are one float32 tensor: ``next_state [B, D]`` (the model's answer)
     is written into ``store [B * M, D]`` at the leaves, and the next parents' rows are gathered into
     ``state_in [B, D]``; otherwise the driver moves embeddings with torch.
     ``sim`` is the index, within this search, of the simulation about to be selected.
@@ -441,42 +506,44 @@ def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits,
 # roots carries no branch on it (a runtime flag here made the walk ~5x slower).
 @njit(cache=True, nogil=True, error_model="numpy")
 def step_puct_tree(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-                   pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
-                   fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite):
+                   pending, answers, leaf, out_action, fast_emb, store, state_in, select, sim, cfg, tmp, nonfinite):
+    r, d, lg, v, ns = _answer_views(answers, inode.shape[1] if pending else 0, iedge.shape[3],
+                                    store.shape[1] if fast_emb else 0)
     _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-          pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
-          fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, MODE_PUCT, QNORM_TREE)
+          pending, r, d, lg, v, leaf, out_action, fast_emb, store, state_in, ns, select, sim, cfg, tmp, nonfinite,
+          MODE_PUCT, QNORM_TREE)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def step_puct_siblings(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered,
-                       table, pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
-                       fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite):
+def step_puct_siblings(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+                       pending, answers, leaf, out_action, fast_emb, store, state_in, select, sim, cfg, tmp, nonfinite):
+    r, d, lg, v, ns = _answer_views(answers, inode.shape[1] if pending else 0, iedge.shape[3],
+                                    store.shape[1] if fast_emb else 0)
     _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-          pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
-          fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, MODE_PUCT, QNORM_SIBLINGS)
+          pending, r, d, lg, v, leaf, out_action, fast_emb, store, state_in, ns, select, sim, cfg, tmp, nonfinite,
+          MODE_PUCT, QNORM_SIBLINGS)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def step_gumbel(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-                pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
-                fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite):
+                pending, answers, leaf, out_action, fast_emb, store, state_in, select, sim, cfg, tmp, nonfinite):
+    r, d, lg, v, ns = _answer_views(answers, inode.shape[1] if pending else 0, iedge.shape[3],
+                                    store.shape[1] if fast_emb else 0)
     _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-          pending, in_reward, in_discount, in_logits, in_value, leaf, out_action,
-          fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, MODE_GUMBEL, QNORM_SIBLINGS)
+          pending, r, d, lg, v, leaf, out_action, fast_emb, store, state_in, ns, select, sim, cfg, tmp, nonfinite,
+          MODE_GUMBEL, QNORM_SIBLINGS)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def step_gumbel_rounds(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-                       sims_done,
-                       n_pending, in_reward, in_discount, in_logits, in_value, leaf, slot_row, out_action,
-                       fast_emb, store, state_in, next_state, select, cfg, tmp, order, scores, nonfinite):
+                       sims_done, n_pending, answers, leaf, slot_row, out_action, fast_emb, store, state_in, select,
+                       cfg, tmp, order, scores, nonfinite):
     """Gumbel MuZero one sequential-halving round at a time: returns how many leaves it selected.
 
     A round visits each surviving root action once; those visits go down disjoint subtrees, so they
     are independent and one model call evaluates them all. Slots ``s < n_pending`` of
-    ``leaf [5, B * W]`` / ``slot_row [B * W]`` are backed up first (answers ``in_* [s]``,
-    ``next_state [s]``); then every row with simulations left (``sims_done [B]`` of ``table``'s
+    ``leaf [5, B * W]`` / ``slot_row [B * W]`` are backed up first (the model's answers, read through
+    ``answers`` as in :func:`_answer_views`); then every row with simulations left (``sims_done [B]`` of ``table``'s
     ``S``) takes its next round: the ``w`` best valid actions by ``g + logits + σ(q̂)`` among those
     with the round's visit count (ties to the lower index), each walked to a leaf in slots
     ``0, 1, ...``. ``order``/``scores [A]`` are scratch. Other arguments as :func:`_step`'s.
@@ -484,6 +551,8 @@ def step_gumbel_rounds(inode, fnode, iedge, fedge, node_count, minmax, root, roo
     B = inode.shape[1]
     A = iedge.shape[3]
     S = table.shape[1]
+    in_reward, in_discount, in_logits, in_value, next_state = _answer_views(answers, n_pending, A,
+                                                                            store.shape[1] if fast_emb else 0)
     for s in range(n_pending):
         _backup_slot(slot_row[s], s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount,
                      in_logits, in_value, leaf, fast_emb, store, next_state, cfg[8], tmp, nonfinite, QNORM_SIBLINGS)

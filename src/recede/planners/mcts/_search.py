@@ -10,7 +10,9 @@ from the point of view of the player to move at that state; say so either by ret
 ``discount = -gamma`` (as mctx) or with ``zero_sum=True``, which negates the discount the model gives.
 
 The search loops over simulations only; each simulation is one batched call of ``recurrent`` and one
-call of a compiled (numba) walk over all ``B`` trees (``_kernels.step``).
+call of a compiled (numba) walk over all ``B`` trees (``_kernels.step_*``), which reads the model's
+answers in place in torch's memory (:class:`_Answers`). The root's preparation and the final choice are
+one compiled call each (``_roots``).
 """
 
 from __future__ import annotations
@@ -24,12 +26,17 @@ import numpy as np
 import torch
 from torch.utils import _pytree as pytree
 
-from recede.planners.mcts import _kernels
+from recede.planners.mcts import _kernels, _roots
 from recede.planners.mcts._tree import _EDGE_FIELDS, _NODE_FIELDS, Tree, empty_arrays
 
 __all__ = ["SearchResult", "MuZeroSearch", "GumbelMuZeroSearch", "Recurrent"]
 
 Recurrent = Callable[[Any, torch.Tensor], tuple]
+
+# placeholders for the compiled root kernels' unused inputs
+_NO_F64 = np.zeros((1, 1), dtype=np.float64)
+_NO_F32 = np.zeros((1, 1), dtype=np.float32)
+_NO_BOOL = np.zeros(1, dtype=np.bool_)
 
 
 @dataclass(frozen=True)
@@ -80,7 +87,7 @@ def _check_float(name: str, value: Any, *, low: float | None = None, high: float
 class _Embeddings:
     """How latent states travel between the tree's store (``buffers``, leaves ``[B * M, ...]``) and the model.
 
-    ``fast``: one float CPU tensor per node, moved by the compiled walk itself (``store``, gathered into
+    ``fast``: one float32 CPU tensor per node, moved by the compiled walk itself (``store``, gathered into
     fresh ``inputs`` rows); otherwise the driver moves them with ``index_select`` / ``index_copy_``.
     """
 
@@ -117,15 +124,49 @@ class _Embeddings:
                 b.index_copy_(0, idx, x)
 
 
-def _answers(out: tuple, f32: bool) -> tuple[np.ndarray, ...]:
-    """``recurrent``'s reward, discount, logits and value as contiguous float32 numpy arrays (one compiled
-    specialisation of the walk whatever the model returns)."""
-    r, d, lg, v = out[0], out[1], out[2], out[3]
-    if f32:
-        return (np.ascontiguousarray(r.numpy()), np.ascontiguousarray(d.numpy()),
-                np.ascontiguousarray(lg.numpy()), np.ascontiguousarray(v.numpy()))
-    return (np.ascontiguousarray(r.float().cpu().numpy()), np.ascontiguousarray(d.float().cpu().numpy()),
-            np.ascontiguousarray(lg.float().cpu().numpy()), np.ascontiguousarray(v.float().cpu().numpy()))
+class _Answers:
+    """Hands ``recurrent``'s answers to the compiled walk without copies: the addresses and strides of
+    float32 CPU tensors (``_kernels._answer_views`` reads them in place). Other dtypes or devices are
+    converted first; the tensors are kept alive here until the next answer replaces them.
+    """
+
+    def __init__(self, A: int, spec: Any, buffers: list[torch.Tensor], fast: bool) -> None:
+        self.A, self.spec, self.buffers, self.fast = A, spec, buffers, fast
+        self.tail = tuple(buffers[0].shape[1:]) if fast else ()
+        self.buf = np.zeros(10, dtype=np.int64)
+        self.keep: tuple = ()
+
+    def load(self, out: Any, n: int) -> np.ndarray:
+        """Check ``out`` for ``n`` roots and return the ``answers`` array of the walk."""
+        if not isinstance(out, (tuple, list)) or len(out) != 5:
+            _Search._check_output(out, n, self.A, self.spec, self.buffers)
+        r, d, lg, v, ns = out
+        try:
+            ok = (r.shape == (n,) and d.shape == (n,) and v.shape == (n,) and lg.shape == (n, self.A)
+                  and (not self.fast or ns.shape[0] == n))
+        except AttributeError:
+            ok = False
+        if not ok:
+            _Search._check_output(out, n, self.A, self.spec, self.buffers)
+        f32 = torch.float32
+        if not (r.dtype == f32 and d.dtype == f32 and lg.dtype == f32 and v.dtype == f32
+                and r.is_cpu and d.is_cpu and lg.is_cpu and v.is_cpu):
+            _Search._check_output(out, n, self.A, self.spec, self.buffers)
+            r, d, lg, v = (x.detach().to("cpu", f32) for x in (r, d, lg, v))
+        b = self.buf
+        b[0], b[1] = r.data_ptr(), r.stride(0)
+        b[2], b[3] = d.data_ptr(), d.stride(0)
+        b[4], b[5], b[6] = lg.data_ptr(), lg.stride(0), lg.stride(1)
+        b[7], b[8] = v.data_ptr(), v.stride(0)
+        if self.fast:
+            if not (ns.dtype == f32 and ns.is_cpu and ns.is_contiguous()):
+                _Search._check_output(out, n, self.A, self.spec, self.buffers)
+                ns = ns.detach().to("cpu", f32).contiguous()
+            if tuple(ns.shape[1:]) != self.tail:
+                _Search._check_output(out, n, self.A, self.spec, self.buffers)
+            b[9] = ns.data_ptr()
+        self.keep = (r, d, lg, v, ns)
+        return b
 
 
 class _Search:
@@ -168,13 +209,13 @@ class _Search:
         return result.tree.subtree(result.action if action is None else action)
 
     # ------------------------------------------------------------------ hooks
-    def _root_policy(self, logits: torch.Tensor, invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Search-time root ``(log-probabilities, probabilities)`` from the clean masked log-softmax."""
+    def _root_draws(self, B: int, A: int) -> tuple[np.ndarray, np.ndarray]:
+        """The root's random draws ``(gamma, exp_draws)`` (see ``_roots``), ``[B, A]`` float64 or placeholders."""
         raise NotImplementedError
 
-    def _finish(self, arrays: dict, root_logits: np.ndarray, root_prior: np.ndarray, gumbel: np.ndarray,
-                new_visits: np.ndarray,
-                invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _finish(self, arrays: dict, root: np.ndarray, completed: np.ndarray, new_visits: np.ndarray,
+                invalid: np.ndarray, action: np.ndarray, weights: np.ndarray) -> None:
+        """Fill ``action [B]`` and the policy target ``weights [B, A]`` after the simulations."""
         raise NotImplementedError
 
     # ------------------------------------------------------------------ the search
@@ -238,14 +279,14 @@ class _Search:
             raise ValueError("prior_logits must have at least one action (A >= 1)")
 
         if invalid_actions is None:
-            invalid = torch.zeros(B, A, dtype=torch.bool)
+            invalid = np.zeros((B, A), dtype=np.bool_)
         else:
             if not isinstance(invalid_actions, torch.Tensor) or tuple(invalid_actions.shape) != (B, A):
                 raise ValueError(f"invalid_actions must be a bool tensor of shape [B, A] = [{B}, {A}], got "
                                  f"{getattr(invalid_actions, 'shape', type(invalid_actions).__name__)}")
-            invalid = invalid_actions.detach().cpu().to(torch.bool)
-            if invalid.all(dim=1).any():
-                rows = torch.nonzero(invalid.all(dim=1)).flatten().tolist()
+            invalid = invalid_actions.detach().cpu().to(torch.bool).numpy()
+            if invalid.all(axis=1).any():
+                rows = np.nonzero(invalid.all(axis=1))[0].tolist()
                 raise ValueError(f"invalid_actions marks every action invalid in rows {rows}")
 
         S = self.num_simulations
@@ -274,30 +315,21 @@ class _Search:
         with torch.no_grad():
             # ---------------------------------------------------------- the root
             if all(given):
-                clean = prior_logits.detach().to("cpu", torch.float32)
-                clean = torch.log_softmax(torch.nan_to_num(clean, nan=0.0, posinf=0.0), dim=-1)
-                v0 = value.detach().to("cpu", torch.float32).numpy()
-                if not np.isfinite(v0).all():
-                    raise ValueError("value must be finite at every root")
-                fresh_rows = np.ones(B, dtype=bool) if tree is None else (tree.node_count.numpy() == 0)
-                arrays["prior_logits"][:, 0] = clean.numpy()
-                arrays["prior"][:, 0] = clean.exp().numpy()
-                arrays["raw_values"][:, 0] = v0
-                arrays["node_visits"][fresh_rows, 0] = 1
-                # a kept root's value: the mean of its new raw value and every return backed up into it
-                cv = arrays["children_visits"][:, 0].astype(np.float64)
-                q = (arrays["children_rewards"][:, 0]
-                     + arrays["children_discounts"][:, 0] * arrays["children_values"][:, 0])
-                n_children = cv.sum(axis=1)
-                arrays["node_values"][:, 0] = (v0 + (cv * q).sum(axis=1)) / (1.0 + n_children)
-                arrays["node_visits"][:, 0] = np.maximum(arrays["node_visits"][:, 0], 1 + n_children).astype(np.int32)
-            clean_t = torch.from_numpy(arrays["prior_logits"][:, 0].copy())
-            masked = torch.log_softmax(clean_t.masked_fill(invalid, -math.inf), dim=-1)
-            root_logits_t, root_prior_t = self._root_policy(masked, invalid)
-            root_logits = root_logits_t.to(torch.float32).numpy().copy()
-            root_prior = root_prior_t.to(torch.float32).numpy().copy()
-            gumbel = self._root_gumbel(B, A)
-            considered = np.minimum((~invalid).sum(dim=1).numpy(), self._max_considered()).astype(np.int64)
+                logits_np = prior_logits.detach().to("cpu", torch.float32).numpy()
+                value_np = value.detach().to("cpu", torch.float32).numpy()
+                fresh_rows = np.ones(B, dtype=np.bool_) if tree is None else (tree.node_count.numpy() == 0)
+            else:
+                logits_np, value_np, fresh_rows = _NO_F32, _NO_F32[0], _NO_BOOL
+            gamma, exp_draws = self._root_draws(B, A)
+            root = np.empty((3, B, A), dtype=np.float32)
+            considered = np.empty(B, dtype=np.int64)
+            bad = _roots.prepare_root(all(given), logits_np, value_np, fresh_rows, invalid,
+                                      self._mode == _kernels.MODE_PUCT, getattr(self, "dirichlet_fraction", 0.0), gamma,
+                                      getattr(self, "gumbel_scale", 0.0),
+                                      exp_draws, self._max_considered(), arrays["inode"], arrays["fnode"],
+                                      arrays["iedge"], arrays["fedge"], root, considered)
+            if bad:
+                raise ValueError("value must be finite at every root")
             table = self._table()
             new_visits = np.zeros((B, A), dtype=np.int32)
             if self._qnorm == _kernels.QNORM_TREE and tree is not None:
@@ -312,7 +344,6 @@ class _Search:
                 root_leaves, spec = pytree.tree_flatten(tree.embeddings)
                 tails = [tuple(x.shape[2:]) for x in root_leaves]
             old_leaves = pytree.tree_leaves(tree.embeddings) if tree is not None else None
-            rows0 = torch.arange(B, device=device) * M
             buffers = []
             for i, (leaf, tail) in enumerate(zip(root_leaves, tails, strict=True)):
                 buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
@@ -323,10 +354,10 @@ class _Search:
                                          f"has {tail}")
                     buf.view((B, M) + tail)[:, : old.shape[1]] = old.to(device)
                 if all(given):
-                    buf.index_copy_(0, rows0, leaf.detach().to(device))
+                    buf.view((B, M) + tail)[:, 0] = leaf.detach().to(device)
                 buffers.append(buf)
             # one CPU float tensor per node: the compiled walk moves the embeddings itself
-            fast = (len(buffers) == 1 and device.type == "cpu" and buffers[0].dtype.is_floating_point
+            fast = (len(buffers) == 1 and device.type == "cpu" and buffers[0].dtype == torch.float32
                     and len(tails[0]) >= 1 and S * B * int(np.prod(tails[0])) * buffers[0].element_size() <= 2**26)
             single = isinstance(state if all(given) else tree.embeddings, torch.Tensor)
 
@@ -335,7 +366,6 @@ class _Search:
             cfg = np.array([self._mode, self._qnorm, self._c1, self._c2, self._value_scale, self._maxvisit_init,
                             float(self._rescale), float(self._mixed), -1.0 if self.zero_sum else 1.0,
                             float(max_depth)], dtype=np.float64)
-            root = np.stack([root_logits, root_prior, gumbel])
             packs = (arrays["inode"], arrays["fnode"], arrays["iedge"], arrays["fedge"], node_count, minmax, root,
                      new_visits, considered, table)
             tmp = np.zeros(A, dtype=np.float64)
@@ -348,22 +378,23 @@ class _Search:
             if nonfinite[0]:
                 raise ValueError(f"recurrent returned a non-finite reward, discount or value (or NaN logits) at "
                                  f"{int(nonfinite[0])} of {B * S} leaves")
-            vs, mv, rescale, mixed = self._value_scale, self._maxvisit_init, self._rescale, self._mixed
-
-            action, weights = self._finish(arrays, root_logits, root_prior, gumbel, new_visits, invalid)
             qvalues = np.empty((B, A), dtype=np.float32)
             completed = np.empty((B, A), dtype=np.float32)
             _kernels.root_summary(arrays["children_visits"], arrays["children_rewards"],
                                   arrays["children_discounts"], arrays["children_values"],
-                                  arrays["prior"], root_prior, arrays["raw_values"],
-                                  arrays["node_values"], vs, mv, rescale, mixed, qvalues, completed)
+                                  arrays["prior"], root[1], arrays["raw_values"], arrays["node_values"],
+                                  self._value_scale, self._maxvisit_init, self._rescale, self._mixed, qvalues,
+                                  completed)
+            action = np.empty(B, dtype=np.int64)
+            weights = np.empty((B, A), dtype=np.float32)
+            self._finish(arrays, root, completed, new_visits, invalid, action, weights)
             embeddings = pytree.tree_unflatten(
                 [b.view((B, M) + tuple(b.shape[1:])) for b in buffers], spec)
             result_tree = Tree(node_count=torch.from_numpy(node_count), embeddings=embeddings,
                                **{f: torch.from_numpy(arrays[f]) for f in _NODE_FIELDS + _EDGE_FIELDS})
             return SearchResult(
-                action=action,
-                action_weights=weights,
+                action=torch.from_numpy(action),
+                action_weights=torch.from_numpy(weights),
                 root_value=torch.from_numpy(arrays["node_values"][:, 0].copy()),
                 qvalues=torch.from_numpy(qvalues),
                 visit_counts=torch.from_numpy(arrays["children_visits"][:, 0].astype(np.int64)),
@@ -382,8 +413,6 @@ class _Search:
         action_rows = torch.from_numpy(actions).unbind(0)
         parent_flat_t = torch.from_numpy(leaf[3])
         leaf_flat_t = torch.from_numpy(leaf[4])
-        dummy_f = np.zeros(B, dtype=np.float32)
-        dummy_l = np.zeros((B, A), dtype=np.float32)
         inputs_t, flat_inputs = move.fresh_inputs(S * B)
         fast, store, on_cpu, device = move.fast, move.store, move.on_cpu, move.device
         if fast:
@@ -391,28 +420,20 @@ class _Search:
             input_rows = inputs_t.view((S, B) + move.tail).unbind(0)
         else:
             inputs = flat_inputs.reshape(1, 1, -1).repeat(S, axis=0)
+        answers = _Answers(A, move.spec, move.buffers, fast)
         step = _kernels.step_for(self._mode, self._qnorm)
-        step(*packs, False, dummy_f, dummy_f, dummy_l, dummy_f, leaf, actions[0],
-             fast, store, inputs[0], inputs[0], True, 0, cfg, tmp, nonfinite)
-        checked = False
-        f32 = False
+        step(*packs, False, answers.buf, leaf, actions[0], fast, store, inputs[0], True, 0, cfg, tmp, nonfinite)
         for k in range(S):
             act = action_rows[k] if on_cpu else action_rows[k].to(device)
             st = input_rows[k] if fast else move.gather(parent_flat_t)
             out = recurrent(st, act)
-            if not checked:
+            if k == 0:
                 self._check_output(out, B, A, move.spec, move.buffers)
-                f32 = all(x.dtype == torch.float32 for x in out[:4]) and on_cpu
-                checked = True
-            if fast:
-                nxt_np = np.ascontiguousarray(out[4].reshape(B, -1).numpy())
-            else:
+            if not fast:
                 move.scatter(leaf_flat_t, out[4])
-                nxt_np = inputs[0]
-            r_np, d_np, lg_np, v_np = _answers(out, f32)
             k1 = k + 1 if k + 1 < S else k
-            step(*packs, True, r_np, d_np, lg_np, v_np, leaf, actions[k1],
-                 fast, store, inputs[k1], nxt_np, k + 1 < S, k + 1, cfg, tmp, nonfinite)
+            step(*packs, True, answers.load(out, B), leaf, actions[k1], fast, store, inputs[k1], k + 1 < S, k + 1,
+                 cfg, tmp, nonfinite)
 
     def _simulate_rounds(self, recurrent: Recurrent, packs: tuple, move: _Embeddings, B: int, A: int, S: int,
                          cfg: np.ndarray, tmp: np.ndarray, nonfinite: np.ndarray) -> None:
@@ -425,42 +446,30 @@ class _Search:
         order = np.zeros(A, dtype=np.int64)
         scores = np.zeros(A, dtype=np.float64)
         sims_done = np.zeros(B, dtype=np.int64)
-        dummy_f = np.zeros(0, dtype=np.float32)
-        dummy_l = np.zeros((0, A), dtype=np.float32)
         inputs_t, inputs = move.fresh_inputs(B * S)
         fast, store, on_cpu, device = move.fast, move.store, move.on_cpu, move.device
+        answers = _Answers(A, move.spec, move.buffers, fast)
         step = _kernels.step_gumbel_rounds
         off = 0
-        n = step(*packs, sims_done, 0, dummy_f, dummy_f, dummy_l, dummy_f, leaf, slot_row, actions,
-                 fast, store, inputs, inputs, True, cfg, tmp, order, scores, nonfinite)
-        checked = False
-        f32 = False
+        n = step(*packs, sims_done, 0, answers.buf, leaf, slot_row, actions, fast, store, inputs, True, cfg, tmp,
+                 order, scores, nonfinite)
+        first = True
         while n > 0:
             act = actions_t[off:off + n]
             act = act if on_cpu else act.to(device)
             st = inputs_t[off:off + n] if fast else move.gather(torch.from_numpy(leaf[3, :n]))
             out = recurrent(st, act)
-            if not checked:
+            if first:
                 self._check_output(out, n, A, move.spec, move.buffers)
-                f32 = all(x.dtype == torch.float32 for x in out[:4]) and on_cpu
-                checked = True
-            elif out[0].shape[0] != n:
-                self._check_output(out, n, A, move.spec, move.buffers)
-            if fast:
-                nxt_np = np.ascontiguousarray(out[4].reshape(n, -1).numpy())
-            else:
+                first = False
+            if not fast:
                 move.scatter(torch.from_numpy(leaf[4, :n]), out[4])
-                nxt_np = inputs
-            r_np, d_np, lg_np, v_np = _answers(out, f32)
+            ans = answers.load(out, n)
             off += n
-            rest = slice(off, None) if fast else slice(None)
-            n = step(*packs, sims_done, n, r_np, d_np, lg_np, v_np, leaf, slot_row, actions[off:],
-                     fast, store, inputs[rest], nxt_np, True, cfg, tmp, order, scores, nonfinite)
+            n = step(*packs, sims_done, n, ans, leaf, slot_row, actions[off:], fast, store,
+                     inputs[off:] if fast else inputs, True, cfg, tmp, order, scores, nonfinite)
 
     # ------------------------------------------------------------------ helpers
-    def _root_gumbel(self, B: int, A: int) -> np.ndarray:
-        return np.zeros((B, A), dtype=np.float32)
-
     def _max_considered(self) -> int:
         return 1
 
@@ -546,29 +555,18 @@ class MuZeroSearch(_Search):
         self._qnorm = choices[q_normalization]
         self._c1, self._c2 = self.pb_c_init, self.pb_c_base
 
-    def _root_policy(self, logits: torch.Tensor, invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        probs = logits.exp()
-        if self.dirichlet_fraction > 0:
-            alpha = torch.full(probs.shape, self.dirichlet_alpha, dtype=torch.float64)
-            g = torch._standard_gamma(alpha, generator=self.generator).masked_fill(invalid, 0.0)
-            g_sum = g.sum(dim=1, keepdim=True)
-            # a row whose draws all underflowed gets uniform noise over its valid actions
-            uniform = (~invalid).double() / (~invalid).double().sum(dim=1, keepdim=True)
-            noise = torch.where(g_sum > 0, g / g_sum.clamp_min(1e-300), uniform)
-            probs = ((1 - self.dirichlet_fraction) * probs.double() + self.dirichlet_fraction * noise).float()
-            probs = probs.masked_fill(invalid, 0.0)
-        return torch.log(probs), probs
+    def _root_draws(self, B: int, A: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.dirichlet_fraction == 0:
+            return _NO_F64, _NO_F64
+        alpha = torch.full((B, A), self.dirichlet_alpha, dtype=torch.float64)
+        return torch._standard_gamma(alpha, generator=self.generator).numpy(), _NO_F64
 
-    def _finish(self, arrays, root_logits, root_prior, gumbel, new_visits, invalid):
-        visits = torch.from_numpy(arrays["children_visits"][:, 0].astype(np.float64))
-        weights = visits / visits.sum(dim=1, keepdim=True)
-        if self.temperature == 0:
-            action = visits.masked_fill(invalid, -1.0).argmax(dim=1)
-        else:
-            logits = torch.log(weights) / self.temperature
-            logits = logits - logits.max(dim=1, keepdim=True).values
-            action = torch.multinomial(logits.exp(), 1, generator=self.generator).squeeze(1)
-        return action.to(torch.int64), weights.to(torch.float32)
+    def _finish(self, arrays, root, completed, new_visits, invalid, action, weights):
+        B, A = invalid.shape
+        draws = _NO_F64
+        if self.temperature != 0:  # torch.multinomial's own draws for one sample: argmax(p / Exp(1))
+            draws = torch.empty(B, A, dtype=torch.float64).exponential_(generator=self.generator).numpy()
+        _roots.finish_puct(arrays["iedge"], invalid, self.temperature, draws, weights, action)
 
 
 class GumbelMuZeroSearch(_Search):
@@ -640,14 +638,10 @@ class GumbelMuZeroSearch(_Search):
         self._qnorm = _kernels.QNORM_SIBLINGS  # no tree-wide statistics to keep
         self._table_cache = _kernels.considered_visits_table(self.max_considered_actions, self.num_simulations)
 
-    def _root_policy(self, logits: torch.Tensor, invalid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return logits, logits.exp()
-
-    def _root_gumbel(self, B: int, A: int) -> np.ndarray:
+    def _root_draws(self, B: int, A: int) -> tuple[np.ndarray, np.ndarray]:
         if self.gumbel_scale == 0:
-            return np.zeros((B, A), dtype=np.float32)
-        e = torch.empty(B, A, dtype=torch.float64).exponential_(generator=self.generator)
-        return (-self.gumbel_scale * torch.log(e)).to(torch.float32).numpy()
+            return _NO_F64, _NO_F64
+        return _NO_F64, torch.empty(B, A, dtype=torch.float64).exponential_(generator=self.generator).numpy()
 
     def _max_considered(self) -> int:
         return self.max_considered_actions
@@ -655,20 +649,5 @@ class GumbelMuZeroSearch(_Search):
     def _table(self) -> np.ndarray:
         return self._table_cache
 
-    def _finish(self, arrays, root_logits, root_prior, gumbel, new_visits, invalid):
-        B, A = root_logits.shape
-        qvalues = np.empty((B, A), dtype=np.float32)
-        completed = np.empty((B, A), dtype=np.float32)
-        _kernels.root_summary(arrays["children_visits"], arrays["children_rewards"],
-                              arrays["children_discounts"], arrays["children_values"], arrays["prior"],
-                              root_prior, arrays["raw_values"], arrays["node_values"], self.value_scale,
-                              self.maxvisit_init, self.rescale_values, self.use_mixed_value, qvalues, completed)
-        logits = torch.from_numpy(root_logits).double()
-        cq = torch.from_numpy(completed).double()
-        nv = torch.from_numpy(new_visits)
-        most = nv.masked_fill(invalid, -1).max(dim=1, keepdim=True).values
-        score = torch.clamp(torch.from_numpy(gumbel).double() + logits + cq, min=-1e9)
-        score = score.masked_fill((nv != most) | invalid, -math.inf)
-        action = score.argmax(dim=1)
-        weights = torch.softmax((logits + cq).masked_fill(invalid, -math.inf), dim=1)
-        return action.to(torch.int64), weights.to(torch.float32)
+    def _finish(self, arrays, root, completed, new_visits, invalid, action, weights):
+        _roots.finish_gumbel(root, completed, new_visits, invalid, weights, action)
