@@ -173,6 +173,38 @@ def test_updates_reduce_loss():
     assert after < 0.7 * before
 
 
+@pytest.mark.parametrize("terminated", [True, False])
+def test_reanalysed_value_targets_bootstrap_from_the_current_network(terminated):
+    """With ``reanalyse_value`` every sampled target is ``n_step_targets`` with the network's values of the
+    game's observations in place of the stored root values (and stays 0 past a terminal state)."""
+    c = muzero_preset("CartPole-v1", "debug", unroll_steps=3, td_steps=2, reanalyse_value=True)
+    agent = MuZero(config=c)
+    T = 6
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(T + 1, 4)).astype(np.float32)
+    obs[:, 0] = np.arange(T + 1)  # the position of each sample, read back below
+    rewards = rng.normal(size=T).astype(np.float32)
+    agent.replay.games.clear()
+    agent.replay.positions = 0
+    agent.replay.add(obs, rng.integers(0, 2, T), rewards, np.full((T, 2), 0.5, np.float32), np.full(T + 1, 9.0),
+                     terminated=terminated)
+    batch = agent.replay.sample(64, np.random.default_rng(0))
+    fresh = agent.fresh_values(batch)
+    with torch.no_grad():
+        _, vlog = agent.net.predict(agent.net.represent(torch.from_numpy(obs)))
+        v = support_to_scalar(vlog, agent.net.support_size).numpy()
+    want = n_step_targets(rewards, v, terminated=terminated, discount=c.discount, td_steps=2)
+    stale = n_step_targets(rewards, np.full(T + 1, 9.0), terminated=terminated, discount=c.discount, td_steps=2)
+    for n in range(64):
+        t = int(batch.obs[n, 0])
+        m = min(3, T - t)
+        torch.testing.assert_close(fresh[n, :m + 1], torch.from_numpy(want[t:t + m + 1]), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(batch.values[n, :m + 1], torch.from_numpy(stale[t:t + m + 1]))
+        if terminated:
+            assert (fresh[n, m + 1:] == 0).all()
+    assert agent.update()["loss"] > 0
+
+
 def test_dynamics_gradient_is_halved():
     torch.manual_seed(0)
     net = MuZeroNet(MuZeroNetConfig((4,), 2, latent=8, hidden=16, support_size=3))

@@ -75,6 +75,9 @@ class MuZeroConfig:
         replay_capacity: positions kept for sampling (the oldest games drop out).
         prioritized: prioritised replay on ``|root value - target|`` (with ``priority_alpha``, ``priority_beta``).
         value_loss_weight: the value loss's weight (MuZero Reanalyse: 0.25).
+        reanalyse_value: bootstrap each sampled value target from the network's value of ``s_{t+n}`` at
+            update time instead of the search's root value stored when the game was played (the value half of
+            MuZero Reanalyse, without a new search; one extra forward pass per update).
         explore_moves: plies of each self-play episode whose action is the training search's noisy sample;
             later plies take its noise-free best (AlphaZero's temperature drop). None: every ply samples.
         augment: train on a random symmetry of each sampled position (the env's ``symmetries``: cell
@@ -113,6 +116,7 @@ class MuZeroConfig:
     priority_alpha: float = 0.6
     priority_beta: float = 0.4
     value_loss_weight: float = 0.25
+    reanalyse_value: bool = False
     explore_moves: int | None = None
     augment: bool = False
     lr_schedule: str = "constant"
@@ -190,13 +194,37 @@ def muzero_preset(env: str, preset: str = "default", *, seed: int = 0, **overrid
 
 
 # ------------------------------------------------------------------------------------------ targets
+def n_step_parts(rewards: np.ndarray, *, terminated: bool, discount: float, td_steps: int,
+                 zero_sum: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The n-step value target of one episode in parts: ``z_t = part_t + weight_t * v[index_t]``.
+
+    ``part [T + 1]`` float64 is the discounted reward sum ``Σ_{i<n} d^i r_{t+i}`` (cut at the end), ``index
+    [T + 1]`` the step whose value bootstraps (``min(t + n, T)``) and ``weight [T + 1]`` its ``d^(index - t)``
+    (0 where that step is the terminal state). ``d = γ`` (``-γ`` in a zero-sum game).
+    """
+    r = np.asarray(rewards, dtype=np.float64)
+    T = r.shape[0]
+    d = -discount if zero_sum else discount
+    part = np.zeros(T + 1, dtype=np.float64)
+    index = np.minimum(np.arange(T + 1) + td_steps, T).astype(np.int64)
+    weight = np.zeros(T + 1, dtype=np.float64)
+    for t in range(T + 1):
+        acc, w = 0.0, 1.0
+        for i in range(t, int(index[t])):
+            acc += w * r[i]
+            w *= d
+        part[t] = acc
+        weight[t] = 0.0 if terminated and index[t] == T else w
+    return part, index, weight
+
+
 def n_step_targets(rewards: np.ndarray, values: np.ndarray, *, terminated: bool, discount: float, td_steps: int,
                    zero_sum: bool = False) -> np.ndarray:
     """n-step bootstrapped value targets of one episode.
 
     ``z_t = Σ_{i<n} d^i r_{t+i} + d^n v_{t+n}`` with ``d = γ`` (``-γ`` in a zero-sum game, where every
     value is the mover's), truncated at the episode's end: after a terminal state rewards and values are
-    0; a truncated episode bootstraps from ``values[T]``.
+    0; a truncated episode bootstraps from ``values[T]`` (see :func:`n_step_parts`).
 
     Args:
         rewards: ``[T]`` the reward of each step (the mover's, in a two-player game).
@@ -207,23 +235,13 @@ def n_step_targets(rewards: np.ndarray, values: np.ndarray, *, terminated: bool,
     Returns:
         ``[T + 1]`` targets (``z_T`` is 0 after a terminal, ``values[T]`` after a truncation).
     """
-    r = np.asarray(rewards, dtype=np.float64)
-    v = np.asarray(values, dtype=np.float64).copy()
-    T = r.shape[0]
+    T = np.asarray(rewards).shape[0]
+    v = np.asarray(values, dtype=np.float64)
     if v.shape != (T + 1,):
         raise ValueError(f"values must have shape [T + 1] = ({T + 1},), got {v.shape}")
-    if terminated:
-        v[T] = 0.0
-    d = -discount if zero_sum else discount
-    z = np.zeros(T + 1, dtype=np.float64)
-    for t in range(T + 1):
-        end = min(t + td_steps, T)
-        acc, w = 0.0, 1.0
-        for i in range(t, end):
-            acc += w * r[i]
-            w *= d
-        z[t] = acc + w * v[end]
-    return z.astype(np.float32)
+    part, index, weight = n_step_parts(rewards, terminated=terminated, discount=discount, td_steps=td_steps,
+                                       zero_sum=zero_sum)
+    return (part + weight * v[index]).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------------ replay
@@ -243,6 +261,12 @@ class MuZeroBatch:
     policy_mask: torch.Tensor
     weights: torch.Tensor
     index: np.ndarray
+    boot_obs: torch.Tensor | None = None
+    boot_weight: torch.Tensor | None = None
+    value_part: torch.Tensor | None = None
+
+    def with_values(self, values: torch.Tensor) -> MuZeroBatch:
+        return dataclasses.replace(self, values=values)
 
 
 class MuZeroReplay:
@@ -296,12 +320,14 @@ class MuZeroReplay:
             return
         terminated = bool(ep.terminated[-1])
         rv = np.asarray(ep.info["root_value"], np.float32)
-        z = n_step_targets(ep.reward, rv, terminated=terminated, discount=self.c.discount, td_steps=self.c.td_steps,
-                           zero_sum=self.c.zero_sum)
+        part, boot, bw = n_step_parts(ep.reward, terminated=terminated, discount=self.c.discount,
+                                      td_steps=self.c.td_steps, zero_sum=self.c.zero_sum)
+        z = (part + bw * rv.astype(np.float64)[boot]).astype(np.float32)
         game = dict(obs=ep.obs.astype(np.float32), action=ep.action[:, 0].astype(np.int64),
                     reward=ep.reward.astype(np.float32), policy=np.asarray(ep.info["policy"], np.float32).reshape(T,
                                                                                                             self.A),
-                    z=z, terminated=np.array(terminated),
+                    z=z, terminated=np.array(terminated), part=part.astype(np.float32), boot=boot,
+                    boot_weight=bw.astype(np.float32),
                     priority=np.full(T, self.max_priority, np.float64) if self.c.prioritized
                     else np.ones(T, np.float64))
         if self.c.prioritized:
@@ -335,6 +361,11 @@ class MuZeroReplay:
         rmask = np.zeros((batch_size, K), np.float32)
         vmask = np.zeros((batch_size, K + 1), np.float32)
         pmask = np.zeros((batch_size, K + 1), np.float32)
+        fresh = self.c.reanalyse_value
+        if fresh:  # the bootstrap observations of every value target, valued afresh by the learner
+            boot_obs = np.zeros((batch_size, K + 1) + obs.shape[1:], np.float32)
+            boot_w = np.zeros((batch_size, K + 1), np.float32)
+            part = np.zeros((batch_size, K + 1), np.float32)
         for n, (g, t) in enumerate(zip(gi, ti, strict=True)):
             game = self.games[g]
             T = len(game["action"])
@@ -347,14 +378,19 @@ class MuZeroReplay:
             vmask[n, :m + 1] = 1.0
             policies[n, :m] = game["policy"][t:t + m]
             pmask[n, :m] = 1.0
+            if fresh:
+                boot_obs[n, :m + 1] = game["obs"][game["boot"][t:t + m + 1]]
+                boot_w[n, :m + 1] = game["boot_weight"][t:t + m + 1]
+                part[n, :m + 1] = game["part"][t:t + m + 1]
             if term:  # an absorbing state after the end: reward 0 and value 0 are known targets
                 rmask[n, m:] = 1.0
                 vmask[n, m + 1:] = 1.0
         if self.symmetries is not None:
             obs, actions, policies = self._transform(obs, actions, policies, rng)
         t = torch.from_numpy
+        extra = dict(boot_obs=t(boot_obs), boot_weight=t(boot_w), value_part=t(part)) if fresh else {}
         return MuZeroBatch(t(obs), t(actions), t(rewards), t(values), t(policies), t(rmask), t(vmask), t(pmask),
-                           t(weights.astype(np.float32)), np.stack([gi, ti], 1))
+                           t(weights.astype(np.float32)), np.stack([gi, ti], 1), **extra)
 
     def _transform(self, obs: np.ndarray, actions: np.ndarray, policies: np.ndarray,
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -537,6 +573,8 @@ class MuZero:
         for group in self.optim.param_groups:
             group["lr"] = lr
         batch = self.replay.sample(self.config.batch_size, self.rng)
+        if batch.boot_obs is not None:
+            batch = batch.with_values(self.fresh_values(batch))
         loss, info = muzero_loss(self.net, batch, value_loss_weight=self.config.value_loss_weight)
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
@@ -545,6 +583,16 @@ class MuZero:
         self.replay.update_priorities(batch.index, info.pop("priority"))
         self.updates += 1
         return info
+
+    @torch.no_grad()
+    def fresh_values(self, batch: MuZeroBatch) -> torch.Tensor:
+        """``[N, K+1]`` value targets whose bootstrap ``v_{t+n}`` is the network's value now (value reanalyse):
+        ``part + weight * v(boot_obs)``; targets past a terminal state stay 0."""
+        N, K1 = batch.boot_weight.shape
+        flat = batch.boot_obs.reshape((N * K1,) + tuple(batch.boot_obs.shape[2:]))
+        _, vlog = self.net.predict(self.net.represent(flat))
+        v = support_to_scalar(vlog, self.net.support_size).reshape(N, K1)
+        return batch.value_part + batch.boot_weight * v
 
     def learning_rate(self) -> float:
         """The learning rate at the current env step (``lr_schedule``)."""
