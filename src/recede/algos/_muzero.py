@@ -170,11 +170,13 @@ MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "CartPole-v1": {
         # pUCT, not Gumbel: with two actions, Gumbel's min-max rescaled Q turns every improved policy
         # into a near one-hot on whichever Q is higher, however slightly (noisy policy targets); and
-        # gamma 0.997: at 0.97 the cart drifts off the track at ~220 steps, beyond the value's horizon
+        # gamma 0.997: at 0.97 the cart drifts off the track at ~220 steps, beyond the value's horizon;
+        # value reanalyse: with the stored root values as bootstraps seed 1 stalled at 340-413 (benchmarks/README)
         "default": dict(discount=0.997, num_envs=8, env_steps=30_000, max_minutes=25.0, search="muzero",
                         num_simulations=25, max_considered_actions=2, eval_simulations=32, unroll_steps=5,
                         td_steps=10, batch_size=256, lr=1e-3, lr_schedule="cosine", updates_per_step=0.5,
-                        warmup_steps=1000, replay_capacity=30_000, value_loss_weight=1.0, report_every=2000,
+                        warmup_steps=1000, replay_capacity=30_000, value_loss_weight=1.0, reanalyse_value=True,
+                        report_every=2000,
                         eval_games=10, net=dict(kind="mlp", latent=64, hidden=128, blocks=1, support_size=20)),
         "debug": dict(discount=0.97, num_envs=2, env_steps=60, search="gumbel", num_simulations=4,
                       max_considered_actions=2, eval_simulations=4, unroll_steps=3, td_steps=5, batch_size=16,
