@@ -76,10 +76,19 @@ def considered_visits_table(max_considered: int, num_simulations: int) -> np.nda
 
 # --------------------------------------------------------------------------------------- node helpers
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _completed_q(b, n, is_root, children_visits, children_rewards, children_discounts, children_values,
-                 prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
-                 rescale, mixed, out):
-    """Gumbel MuZero's completed Q of node ``n`` (mctx's ``qtransform_completed_by_mix_value``)."""
+def _unpack(inode, fnode, iedge, fedge):
+    """The packed statistics by name: ``parents, action_from_parent, node_visits, node_values, raw_values,
+    children_index, children_visits, children_rewards, children_discounts, children_values, prior_logits,
+    prior``."""
+    return (inode[0], inode[1], inode[2], fnode[0], fnode[1], iedge[0], iedge[1], fedge[0], fedge[1], fedge[2],
+            fedge[3], fedge[4])
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _completed_raw(b, n, is_root, children_visits, children_rewards, children_discounts, children_values,
+                   prior, root_prior, raw_values, node_values, value_scale, maxvisit_init, mixed, out):
+    """Node ``n``'s completed Q before the σ transform into ``out [A]`` (visited: ``r + d·V``; unvisited:
+    the mixed value); returns ``(lowest, max(highest - lowest, eps), σ's scale, visits)``."""
     A = out.shape[0]
     sum_visits = 0
     max_visit = 0
@@ -91,9 +100,11 @@ def _completed_q(b, n, is_root, children_visits, children_rewards, children_disc
         if nv > max_visit:
             max_visit = nv
         if nv > 0:
+            q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
+            out[a] = q
             pr = max(_TINY, np.float64(root_prior[b, a] if is_root else prior[b, n, a]))
             sum_probs += pr
-            weighted += pr * (children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a])
+            weighted += pr * q
     if mixed:
         if sum_visits > 0:
             weighted /= sum_probs
@@ -103,23 +114,26 @@ def _completed_q(b, n, is_root, children_visits, children_rewards, children_disc
     lo = np.inf
     hi = -np.inf
     for a in range(A):
-        if children_visits[b, n, a] > 0:
-            q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
-        else:
-            q = value
-        out[a] = q
+        if children_visits[b, n, a] <= 0:
+            out[a] = value
+        q = out[a]
         if q < lo:
             lo = q
         if q > hi:
             hi = q
-    scale = (maxvisit_init + max_visit) * value_scale
-    if rescale:
-        den = max(hi - lo, _EPS)
-        for a in range(A):
-            out[a] = scale * (out[a] - lo) / den
-    else:
-        for a in range(A):
-            out[a] = scale * out[a]
+    return lo, max(hi - lo, _EPS), (maxvisit_init + max_visit) * value_scale, sum_visits
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _completed_q(b, n, is_root, children_visits, children_rewards, children_discounts, children_values,
+                 prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
+                 rescale, mixed, out):
+    """Gumbel MuZero's completed Q of node ``n`` after σ (mctx's ``qtransform_completed_by_mix_value``)."""
+    lo, den, scale, _ = _completed_raw(b, n, is_root, children_visits, children_rewards, children_discounts,
+                                       children_values, prior, root_prior, raw_values, node_values, value_scale,
+                                       maxvisit_init, mixed, out)
+    for a in range(out.shape[0]):
+        out[a] = scale * (out[a] - lo) / den if rescale else scale * out[a]
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -182,39 +196,9 @@ def _select_gumbel_interior(b, n, children_visits, children_rewards, children_di
     """``argmax(π'(a) - N(n, a) / (1 + N(n)))``, ``π' = softmax(logits + σ(q̂))``: :func:`_completed_q`'s
     arithmetic, fused into fewer passes over the actions (this runs at every level of every walk)."""
     A = children_visits.shape[2]
-    sum_visits = 0
-    max_visit = 0
-    sum_probs = 0.0
-    weighted = 0.0
-    for a in range(A):
-        nv = children_visits[b, n, a]
-        sum_visits += nv
-        if nv > max_visit:
-            max_visit = nv
-        if nv > 0:
-            q = children_rewards[b, n, a] + children_discounts[b, n, a] * children_values[b, n, a]
-            tmp[a] = q
-            pr = max(_TINY, np.float64(prior[b, n, a]))
-            sum_probs += pr
-            weighted += pr * q
-    if mixed:
-        if sum_visits > 0:
-            weighted /= sum_probs
-        value = (raw_values[b, n] + sum_visits * weighted) / (sum_visits + 1)
-    else:
-        value = node_values[b, n]
-    lo = np.inf
-    hi = -np.inf
-    for a in range(A):
-        if children_visits[b, n, a] <= 0:
-            tmp[a] = value
-        q = tmp[a]
-        if q < lo:
-            lo = q
-        if q > hi:
-            hi = q
-    scale = (maxvisit_init + max_visit) * value_scale
-    den = max(hi - lo, _EPS)
+    lo, den, scale, sum_visits = _completed_raw(b, n, False, children_visits, children_rewards, children_discounts,
+                                                children_values, prior, prior[:, 0], raw_values, node_values,
+                                                value_scale, maxvisit_init, mixed, tmp)
     m = -np.inf
     for a in range(A):
         lg = prior_logits[b, n, a]
@@ -311,18 +295,8 @@ def _answer_views(answers, n, A, D):
 def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount, in_logits,
                  in_value, leaf, fast_emb, store, next_state, discount_sign, tmp, nonfinite, qnorm):
     """Back up model answer ``s`` of row ``b``: expand (or revisit) leaf ``leaf[2, s]``, then its path."""
-    parents = inode[0]
-    action_from_parent = inode[1]
-    node_visits = inode[2]
-    node_values = fnode[0]
-    raw_values = fnode[1]
-    children_index = iedge[0]
-    children_visits = iedge[1]
-    children_rewards = fedge[0]
-    children_discounts = fedge[1]
-    children_values = fedge[2]
-    prior_logits = fedge[3]
-    prior = fedge[4]
+    (parents, action_from_parent, node_visits, node_values, raw_values, children_index, children_visits,
+     children_rewards, children_discounts, children_values, prior_logits, prior) = _unpack(inode, fnode, iedge, fedge)
     A = children_index.shape[2]
     p = leaf[0, s]
     a = leaf[1, s]
@@ -412,16 +386,8 @@ def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_r
 def _walk_slot(b, s, a, inode, fnode, iedge, fedge, node_count, minmax, root, leaf, out_action, fast_emb, store,
                state_in, cfg, tmp, mode, qnorm):
     """Row ``b`` took root action ``a``: walk below it to the next leaf and fill slot ``s``."""
-    node_visits = inode[2]
-    node_values = fnode[0]
-    raw_values = fnode[1]
-    children_index = iedge[0]
-    children_visits = iedge[1]
-    children_rewards = fedge[0]
-    children_discounts = fedge[1]
-    children_values = fedge[2]
-    prior_logits = fedge[3]
-    prior = fedge[4]
+    (_, _, node_visits, node_values, raw_values, children_index, children_visits, children_rewards,
+     children_discounts, children_values, prior_logits, prior) = _unpack(inode, fnode, iedge, fedge)
     root_logits = root[0]
     root_prior = root[1]
     max_depth = int(cfg[9])

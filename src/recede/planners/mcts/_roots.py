@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from recede.planners.mcts._kernels import _unpack
+
 __all__ = ["prepare_root", "finish_puct", "finish_gumbel"]
 
 _F32_LOWEST = -3.4028234663852886e38  # what nan_to_num makes of -inf in float32
@@ -59,15 +61,8 @@ def prepare_root(given, logits, value, fresh, invalid, puct, fraction, gamma, gu
     x = np.empty(A, dtype=np.float64)
     y = np.empty(A, dtype=np.float64)
     bad = 0
-    node_visits = inode[2]
-    node_values = fnode[0]
-    raw_values = fnode[1]
-    children_visits = iedge[1]
-    children_rewards = fedge[0]
-    children_discounts = fedge[1]
-    children_values = fedge[2]
-    prior_logits = fedge[3]
-    prior = fedge[4]
+    (_, _, node_visits, node_values, raw_values, _, children_visits, children_rewards, children_discounts,
+     children_values, prior_logits, prior) = _unpack(inode, fnode, iedge, fedge)
     for b in range(B):
         if given:
             for a in range(A):
