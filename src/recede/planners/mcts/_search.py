@@ -37,6 +37,8 @@ Recurrent = Callable[[Any, torch.Tensor], tuple]
 _NO_F64 = np.zeros((1, 1), dtype=np.float64)
 _NO_F32 = np.zeros((1, 1), dtype=np.float32)
 _NO_BOOL = np.zeros(1, dtype=np.bool_)
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64, torch.float16: np.float16,
+                 torch.int64: np.int64, torch.int32: np.int32, torch.bool: np.bool_}
 
 
 @dataclass(frozen=True)
@@ -346,7 +348,10 @@ class _Search:
             old_leaves = pytree.tree_leaves(tree.embeddings) if tree is not None else None
             buffers = []
             for i, (leaf, tail) in enumerate(zip(root_leaves, tails, strict=True)):
-                buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
+                if device.type == "cpu" and leaf.dtype in _NUMPY_DTYPES:  # calloc: no fill pass over B*M rows
+                    buf = torch.from_numpy(np.zeros((B * M,) + tail, dtype=_NUMPY_DTYPES[leaf.dtype]))
+                else:
+                    buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
                 if old_leaves is not None:
                     old = old_leaves[i]
                     if tuple(old.shape[2:]) != tail:
