@@ -193,6 +193,7 @@ def test_planner_is_tdmpc2s_mppi():
     assert (p.samples, p.policy_samples, p.elites, p.iterations, p.horizon) == (512, 24, 64, 6, 3)
     assert p.update_std and (p.std_min, p.std_max) == (0.05, 2.0)
     assert p.temperature == 2.0  # TD-MPC2's 0.5 multiplies returns; ours divides
+    assert p.execute == "sample"  # TD-MPC2 acts with an elite drawn by its weight
     torch.testing.assert_close(p.init_std, torch.full((3,), 2.0))
 
 
@@ -264,3 +265,21 @@ def test_config_errors_name_the_setting():
         tdmpc2_preset("x", "debug", horizonn=3)
     with pytest.raises(ValueError, match="preset"):
         tdmpc2_preset("x", "giant")
+    with pytest.raises(ValueError, match="execute"):
+        TDMPC2Config(env="x", execute="best")
+
+
+def test_cli_train_tdmpc2_passes_its_settings(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from recede.cli import cli
+
+    run = tmp_path / "run"
+    res = CliRunner().invoke(cli, ["train", "tdmpc2", "--env", "cartpole-balance", "--preset", "debug", "--steps", "40",
+                                   "--seed-steps", "20", "--execute", "mean", "--out", str(run), "--no-tensorboard"])
+    assert res.exit_code == 0, res.output
+    config = json.loads((run / "config.json").read_text())
+    assert config["algo"] == "tdmpc2" and config["tdmpc2"]["execute"] == "mean"
+    assert config["tdmpc2"]["steps"] == 40 and config["tdmpc2"]["seed_steps"] == 20

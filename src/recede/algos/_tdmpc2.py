@@ -130,6 +130,8 @@ class TDMPC2Config:
             raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
         if not 0 < self.rho <= 1:
             raise ValueError(f"rho must be in (0, 1], got {self.rho}")
+        if self.execute not in ("sample", "mean"):
+            raise ValueError(f"execute must be 'sample' or 'mean', got {self.execute!r}")
 
     def replace(self, **changes: Any) -> TDMPC2Config:
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}

@@ -20,7 +20,8 @@ def _default_out(env: str) -> str:
 def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, seed: int, preset: str,
                size: str | None = None, device: str = "cpu", compile: bool = False, threads: int | None = None,
                eval_every: int | None = None, eval_episodes: int | None = None, seed_steps: int | None = None,
-               samples: int | None = None, horizon: int | None = None, tensorboard: bool = True) -> dict[str, Any]:
+               samples: int | None = None, horizon: int | None = None, execute: str | None = None,
+               tensorboard: bool = True) -> dict[str, Any]:
     import torch
 
     from recede.algos import TDMPC2, tdmpc2_preset
@@ -34,7 +35,8 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
         raise click.UsageError(f"--device {device}: CUDA is not available on this machine; use --device cpu")
     out = out or _default_out(env)
     overrides = {k: v for k, v in dict(size=size, eval_every=eval_every, eval_episodes=eval_episodes,
-                                       seed_steps=seed_steps, samples=samples, horizon=horizon).items()
+                                       seed_steps=seed_steps, samples=samples, horizon=horizon,
+                                       execute=execute).items()
                  if v is not None}
     if steps is not None:
         overrides["steps"] = steps
@@ -106,13 +108,17 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
 @click.option("--seed-steps", type=click.IntRange(min=1), default=None, help="Random agent steps before training.")
 @click.option("--samples", type=click.IntRange(min=2), default=None, help="MPPI samples per iteration.")
 @click.option("--horizon", type=click.IntRange(min=1), default=None)
+@click.option("--execute", type=click.Choice(["sample", "mean"]), default=None,
+              help="Act with an elite drawn by its MPPI weight (TD-MPC2, the default) or with the weighted mean.")
 @click.option("--no-tensorboard", is_flag=True)
 def tdmpc2(env_name: str, steps: int | None, out: str | None, resume: bool, seed: int, preset: str, size: str | None,
            device: str, compile_: bool, threads: int | None, eval_every: int | None, eval_episodes: int | None,
-           seed_steps: int | None, samples: int | None, horizon: int | None, no_tensorboard: bool) -> None:
+           seed_steps: int | None, samples: int | None, horizon: int | None, execute: str | None,
+           no_tensorboard: bool) -> None:
     """TD-MPC2: a decoder-free latent model planned with MPPI, policy-prior samples and a value bootstrap."""
     if resume and out is None:
         raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                compile=compile_, threads=threads, eval_every=eval_every, eval_episodes=eval_episodes,
-               seed_steps=seed_steps, samples=samples, horizon=horizon, tensorboard=not no_tensorboard)
+               seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute,
+               tensorboard=not no_tensorboard)
