@@ -1,4 +1,5 @@
-"""MuZero on tic-tac-toe (vs the perfect minimax player) and CartPole-v1; writes results/muzero.{json,md}.
+"""MuZero on tic-tac-toe (vs the perfect minimax player), Connect Four (vs a depth-4 alpha-beta player) and
+CartPole-v1; writes results/muzero.{json,md}.
 
 Targets (issue 4): tic-tac-toe loses 0 of 100 games against perfect minimax as first and as second
 player after <= 30 minutes of training on 2 cores; CartPole-v1 mean return >= 475 over 10 evaluation
@@ -6,6 +7,7 @@ episodes within 30k environment steps. Wall time, env steps and seeds are record
 
     python benchmarks/muzero.py --env tictactoe --minutes 25 --seeds 0
     python benchmarks/muzero.py --env CartPole-v1 --seeds 0 1 2
+    python benchmarks/muzero.py --env connect4 --minutes 60 --seeds 0   # no target: issue 4's "if time allows"
 """
 
 from __future__ import annotations
@@ -20,11 +22,13 @@ import numpy as np
 import torch
 
 from recede.algos import MuZero, muzero_preset
-from recede.algos._muzero import evaluate_returns, play_vs_minimax
+from recede.algos._muzero import evaluate_returns, play_vs_expert
 
 RESULTS = Path(__file__).parent / "results"
 PUBLISHED = {"tictactoe": "LightZero MuZero vs its bot: ~0.8-0.9 win+draw rate at ~25k env steps",
-             "CartPole-v1": "LightZero / EfficientZero: ~500 within ~20-40k env steps"}
+             "CartPole-v1": "LightZero / EfficientZero: ~500 within ~20-40k env steps",
+             "connect4": "no published figure against this opponent (depth-4 alpha-beta, recede's own)"}
+BOARDS = ("tictactoe", "connect4")
 
 
 def run_one(env: str, seed: int, minutes: float, out: Path | None, threads: int, env_steps: int | None) -> dict:
@@ -46,11 +50,11 @@ def run_one(env: str, seed: int, minutes: float, out: Path | None, threads: int,
     rec = {"env": env, "seed": seed, "env_steps": agent.env_steps, "updates": agent.updates, "games": agent.games,
            "train_wall_s": round(wall, 1), "threads": threads, "config": config.to_dict(),
            "run_dir": None if run_dir is None else str(run_dir)}
-    if env == "tictactoe":
-        first = play_vs_minimax(agent, 100, agent_first=True, seed=1000 + seed)
-        second = play_vs_minimax(agent, 100, agent_first=False, seed=2000 + seed)
-        rec.update(first=first, second=second,
-                   target_met=bool(first["losses"] == 0 and second["losses"] == 0 and wall <= 1800))
+    if env in BOARDS:
+        first = play_vs_expert(agent, 100, agent_first=True, seed=1000 + seed)
+        second = play_vs_expert(agent, 100, agent_first=False, seed=2000 + seed)
+        met = first["losses"] == 0 and second["losses"] == 0 and wall <= 1800
+        rec.update(first=first, second=second, target_met=bool(met) if env == "tictactoe" else None)
     else:
         rets = evaluate_returns(agent, 10, seed=10_000 + seed)
         rec.update(eval_returns=rets, eval_mean=float(np.mean(rets)),
@@ -68,13 +72,15 @@ def write(records: list[dict]) -> None:
     lines = ["# MuZero (recede)", "", "| env | seed | env steps | updates | train wall (s) | result | target met | "
              "published |", "|---|---|---|---|---|---|---|---|"]
     for r in runs:
-        if r["env"] == "tictactoe":
-            res = (f"vs minimax, agent first: {r['first']['wins']}W/{r['first']['draws']}D/{r['first']['losses']}L; "
+        if r["env"] in BOARDS:
+            who = "minimax" if r["env"] == "tictactoe" else "alpha-beta"
+            res = (f"vs {who}, agent first: {r['first']['wins']}W/{r['first']['draws']}D/{r['first']['losses']}L; "
                    f"second: {r['second']['wins']}W/{r['second']['draws']}D/{r['second']['losses']}L")
         else:
             res = f"mean return {r['eval_mean']:.1f} over 10 episodes"
         lines.append(f"| {r['env']} | {r['seed']} | {r['env_steps']} | {r['updates']} | {r['train_wall_s']} | {res} | "
-                     f"{'yes' if r['target_met'] else 'no'} | {PUBLISHED[r['env']]} |")
+                     f"{'–' if r['target_met'] is None else ('yes' if r['target_met'] else 'no')} | "
+                     f"{PUBLISHED[r['env']]} |")
     lines += ["", "Targets: tic-tac-toe 0/100 losses vs perfect minimax as first and second player within 30 min "
               "on 2 cores; CartPole-v1 mean >= 475 over 10 episodes within 30k env steps."]
     (RESULTS / "muzero.md").write_text("\n".join(lines) + "\n")
@@ -82,7 +88,7 @@ def write(records: list[dict]) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", choices=["tictactoe", "CartPole-v1"], default="tictactoe")
+    p.add_argument("--env", choices=["tictactoe", "connect4", "CartPole-v1"], default="tictactoe")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--minutes", type=float, default=25.0, help="training wall-time limit per run")
     p.add_argument("--env-steps", type=int, default=None, help="override the preset's env-step budget")

@@ -27,8 +27,9 @@ from recede.algos._muzero import (  # noqa: E402
     muzero_loss,
     muzero_preset,
     n_step_targets,
+    play_vs_expert,
     play_vs_minimax,
 )
 
 __all__ += ["MuZero", "MuZeroConfig", "muzero_preset", "MUZERO_PRESETS", "muzero_loss", "n_step_targets",
-            "play_vs_minimax"]
+            "play_vs_expert", "play_vs_minimax"]

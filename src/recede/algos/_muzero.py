@@ -12,7 +12,7 @@ searched together in one batched search, evaluation (returns, or games against t
 player) and the run directory (:class:`~recede.algos.RunDir`: config, metrics, safetensors checkpoints,
 one replay file per game, ``resume``).
 
-Two-player games (``tictactoe``) are played by one agent against itself; observations and rewards are
+Two-player games (``tictactoe``, ``connect4``) are played by one agent against itself; observations and rewards are
 from the mover's point of view, the search runs with ``zero_sum=True``, and the value targets flip sign
 per ply (:func:`n_step_targets` with ``zero_sum=True``).
 """
@@ -39,12 +39,11 @@ from recede.data import ReplayBuffer
 from recede.data._replay import Episode
 from recede.envs import make as make_env
 from recede.envs import names as env_names
-from recede.envs._tictactoe import minimax_move
 from recede.models._muzero import MuZeroNet, MuZeroNetConfig, scalar_to_support, scale_gradient, support_to_scalar
 from recede.planners.mcts import GumbelMuZeroSearch, MuZeroSearch, SearchResult
 
 __all__ = ["MuZero", "MuZeroConfig", "muzero_preset", "MUZERO_PRESETS", "n_step_targets", "muzero_loss",
-           "MuZeroReplay", "MuZeroBatch", "play_vs_minimax", "evaluate_returns"]
+           "MuZeroReplay", "MuZeroBatch", "play_vs_expert", "play_vs_minimax", "evaluate_returns"]
 
 
 # ------------------------------------------------------------------------------------------ config
@@ -53,7 +52,7 @@ class MuZeroConfig:
     """Every setting of a MuZero run (kept in the run's ``config.json``).
 
     Attributes:
-        env: ``"tictactoe"``, ``"CartPole-v1"`` or another name of ``recede.envs`` / Gymnasium id with
+        env: ``"tictactoe"``, ``"connect4"``, ``"CartPole-v1"`` or another name of ``recede.envs`` / Gymnasium id with
             discrete actions.
         seed: seeds env resets, initialisation, batches and the search.
         zero_sum: a two-player game played against itself (values flip sign per ply).
@@ -81,7 +80,8 @@ class MuZeroConfig:
         explore_moves: plies of each self-play episode whose action is the training search's noisy sample;
             later plies take its noise-free best (AlphaZero's temperature drop). None: every ply samples.
         augment: train on a random symmetry of each sampled position (the env's ``symmetries``: cell
-            permutations ``[G, A]`` of a board whose cells are the actions, as tic-tac-toe's).
+            permutations ``[G, A]`` of a board whose cells are the actions, as tic-tac-toe's, or a pair of
+            cell and move permutations, as Connect Four's mirror).
         lr_schedule: ``"constant"`` or ``"cosine"`` (from ``lr`` to ``lr * lr_final`` over ``env_steps``).
         lr_final: the cosine schedule's last learning rate, as a fraction of ``lr``.
         net: :class:`~recede.models.MuZeroNetConfig` fields other than shapes.
@@ -154,6 +154,13 @@ class MuZeroConfig:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
+# smoke-test size for a board game (tests, `--preset debug`)
+_BOARD_DEBUG: dict[str, Any] = dict(
+    zero_sum=True, discount=1.0, num_envs=4, env_steps=80, search="gumbel", num_simulations=4, max_considered_actions=4,
+    eval_simulations=4, unroll_steps=3, td_steps=9, batch_size=16, updates_per_step=0.25, warmup_steps=20,
+    replay_capacity=1000, report_every=40, eval_games=2, net=dict(kind="conv", latent=8, hidden=16, blocks=1,
+                                                                   support_size=3))
+
 MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "tictactoe": {
         "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=60_000, max_minutes=25.0,
@@ -162,10 +169,17 @@ MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                         updates_per_step=0.25, warmup_steps=2000, replay_capacity=50_000, value_loss_weight=1.0,
                         explore_moves=4, augment=True, report_every=10_000, eval_games=50,
                         net=dict(kind="conv", latent=16, hidden=64, blocks=1, support_size=3)),
-        "debug": dict(zero_sum=True, discount=1.0, num_envs=4, env_steps=80, search="gumbel", num_simulations=4,
-                      max_considered_actions=4, eval_simulations=4, unroll_steps=3, td_steps=9, batch_size=16,
-                      updates_per_step=0.25, warmup_steps=20, replay_capacity=1000, report_every=40, eval_games=2,
-                      net=dict(kind="conv", latent=8, hidden=16, blocks=1, support_size=3)),
+        "debug": _BOARD_DEBUG,
+    },
+    # a starting point sized like tic-tac-toe's, not yet measured to a learning result on this CPU
+    "connect4": {
+        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=300_000, max_minutes=60.0,
+                        search="gumbel", num_simulations=32, max_considered_actions=7, eval_simulations=50,
+                        unroll_steps=5, td_steps=42, batch_size=128, lr=2e-3, lr_schedule="cosine",
+                        updates_per_step=0.25, warmup_steps=2000, replay_capacity=100_000, value_loss_weight=1.0,
+                        explore_moves=6, augment=True, report_every=20_000, eval_games=20,
+                        net=dict(kind="conv", latent=32, hidden=64, blocks=2, support_size=3)),
+        "debug": {**_BOARD_DEBUG, "augment": True},
     },
     "CartPole-v1": {
         # pUCT, not Gumbel: with two actions, Gumbel's min-max rescaled Q turns every improved policy
@@ -282,12 +296,16 @@ class MuZeroReplay:
                  symmetries: np.ndarray | None = None) -> None:
         self.c = config
         self.A = num_actions
-        self.symmetries = None if symmetries is None else np.asarray(symmetries, np.int64)
-        if self.symmetries is not None:
-            if self.symmetries.ndim != 2 or self.symmetries.shape[1] != num_actions:
-                raise ValueError(f"symmetries must be cell permutations [G, A={num_actions}], got "
-                                 f"{self.symmetries.shape}")
-            self._inverse = np.argsort(self.symmetries, axis=1)
+        self.symmetries = self.action_symmetries = None
+        if symmetries is not None:
+            cells, acts = symmetries if isinstance(symmetries, tuple) else (symmetries, symmetries)
+            cells, acts = np.asarray(cells, np.int64), np.asarray(acts, np.int64)
+            if acts.ndim != 2 or acts.shape[1] != num_actions or cells.ndim != 2 or len(cells) != len(acts):
+                raise ValueError(f"symmetries must be cell permutations [G, cells] whose moves are the cells "
+                                 f"(A={num_actions}), or a pair (cell permutations [G, cells], move permutations "
+                                 f"[G, A]); got shapes {cells.shape} and {acts.shape}")
+            self.symmetries, self.action_symmetries = cells, acts
+            self._inverse = np.argsort(acts, axis=1)
         self.buffer = ReplayBuffer(directory)
         self.games: list[dict[str, np.ndarray]] = []
         self.positions = 0
@@ -399,9 +417,9 @@ class MuZeroReplay:
         """Each sample under a random board symmetry: ``obs [N, C, H, W]`` cells, actions and policies alike."""
         N = obs.shape[0]
         g = rng.integers(0, len(self.symmetries), size=N)
-        perm, inv = self.symmetries[g], self._inverse[g]  # [N, A]
+        cells, perm, inv = self.symmetries[g], self.action_symmetries[g], self._inverse[g]  # [N, cells], [N, A]
         flat = obs.reshape(N, obs.shape[1], -1)
-        obs = np.take_along_axis(flat, perm[:, None, :], axis=2).reshape(obs.shape)
+        obs = np.take_along_axis(flat, cells[:, None, :], axis=2).reshape(obs.shape)
         actions = np.take_along_axis(inv, actions, axis=1)
         policies = np.take_along_axis(policies, perm[:, None, :], axis=2)
         return np.ascontiguousarray(obs), actions, np.ascontiguousarray(policies)
@@ -722,11 +740,12 @@ class MuZero:
 
     # ------------------------------------------------------------------------------ evaluation
     def evaluate(self, games: int, *, simulations: int | None = None, seed: int = 12345) -> dict[str, Any]:
-        """Tic-tac-toe: ``games`` games per side against the perfect minimax player; otherwise the mean
-        return of ``games`` episodes. Returns the figures as a dict."""
-        if self.config.env == "tictactoe":
-            first = play_vs_minimax(self, games, agent_first=True, simulations=simulations, seed=seed)
-            second = play_vs_minimax(self, games, agent_first=False, simulations=simulations, seed=seed + 1)
+        """Board games: ``games`` games per side against the game's expert player (tic-tac-toe's perfect
+        minimax, Connect Four's alpha-beta); otherwise the mean return of ``games`` episodes. Returns the
+        figures as a dict."""
+        if self.config.zero_sum and hasattr(_make(self.config.env).unwrapped, "expert_move"):
+            first = play_vs_expert(self, games, agent_first=True, simulations=simulations, seed=seed)
+            second = play_vs_expert(self, games, agent_first=False, simulations=simulations, seed=seed + 1)
             return {"eval_games": games, **{f"first_{k}": v for k, v in first.items()},
                     **{f"second_{k}": v for k, v in second.items()}}
         rets = evaluate_returns(self, games, simulations=simulations, seed=seed)
@@ -796,19 +815,20 @@ register_recipe("muzero", _load_run)
 
 
 # ------------------------------------------------------------------------------------------ evaluation
-def play_vs_minimax(agent: MuZero, games: int, *, agent_first: bool, simulations: int | None = None,
-                    seed: int = 0) -> dict[str, int]:
-    """``games`` tic-tac-toe games of ``agent`` against the perfect player (which picks uniformly among
-    its optimal moves, seeded), played side by side with one batched search per agent move.
+def play_vs_expert(agent: MuZero, games: int, *, agent_first: bool, simulations: int | None = None,
+                   seed: int = 0) -> dict[str, int]:
+    """``games`` games of ``agent`` against its board game's expert player (``env.expert_move``: the perfect
+    minimax player of tic-tac-toe, the alpha-beta player of Connect Four; seeded random among its best
+    moves), played side by side with one batched search per agent move.
 
     Returns ``{"wins", "draws", "losses"}`` from the agent's side.
     """
-    from recede.envs._tictactoe import TicTacToeEnv
-
     rng = np.random.default_rng(seed)
-    envs = [TicTacToeEnv() for _ in range(games)]
-    obs = np.zeros((games, 3, 3, 3), np.float32)
-    legal = np.ones((games, 9), bool)
+    envs = [_make(agent.config.env).unwrapped for _ in range(games)]
+    if not hasattr(envs[0], "expert_move"):
+        raise ValueError(f"{agent.config.env!r} has no expert player to play against (a board game's expert_move)")
+    obs = np.zeros((games, *agent.obs_shape), np.float32)
+    legal = np.ones((games, agent.num_actions), bool)
     for i, e in enumerate(envs):
         obs[i], info = e.reset()
         legal[i] = info["action_mask"]
@@ -825,7 +845,7 @@ def play_vs_minimax(agent: MuZero, games: int, *, agent_first: bool, simulations
         still = []
         for i in live:
             e = envs[i]
-            a = moves[i] if i in moves else minimax_move(e.board, rng)
+            a = moves[i] if i in moves else e.expert_move(rng)
             o, _, term, _, info = e.step(a)
             if term:
                 w = info["winner"]
@@ -835,6 +855,9 @@ def play_vs_minimax(agent: MuZero, games: int, *, agent_first: bool, simulations
                 still.append(i)
         live = still
     return result
+
+
+play_vs_minimax = play_vs_expert  # tic-tac-toe's expert is the perfect minimax player
 
 
 def evaluate_returns(agent: MuZero, episodes: int, *, simulations: int | None = None, seed: int = 0) -> list[float]:

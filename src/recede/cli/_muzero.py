@@ -1,4 +1,5 @@
-"""``recede train muzero`` (tic-tac-toe or CartPole-v1) and ``recede play RUN_DIR`` (tic-tac-toe in the terminal)."""
+"""``recede train muzero`` (tic-tac-toe, Connect Four or CartPole-v1) and ``recede play RUN_DIR`` (a board game
+against the trained agent in the terminal)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from recede.cli._common import emit_json, progress, set_threads
 
 __all__ = ["muzero", "play", "run_muzero"]
 
-_ENVS = ("tictactoe", "CartPole-v1")
+_ENVS = ("tictactoe", "connect4", "CartPole-v1")
+_BOARDS = {"tictactoe": "cell", "connect4": "column"}  # what a move names
 
 
 def run_muzero(*, env: str, out: str | None, resume: bool, seed: int, preset: str, env_steps: int | None = None,
@@ -42,7 +44,7 @@ def run_muzero(*, env: str, out: str | None, resume: bool, seed: int, preset: st
                            info=f"loss {e['loss']:6.3f} | games {e['games']} | {e['steps_per_s']:6.1f} steps/s")
             elif e["event"] == "report":
                 if "first_losses" in e:
-                    msg = (f"vs minimax: first {e['first_wins']}W/{e['first_draws']}D/{e['first_losses']}L, "
+                    msg = (f"vs the expert: first {e['first_wins']}W/{e['first_draws']}D/{e['first_losses']}L, "
                            f"second {e['second_wins']}W/{e['second_draws']}D/{e['second_losses']}L")
                 else:
                     msg = f"eval return {e['eval_return']:.1f}"
@@ -84,32 +86,37 @@ def muzero(env_name: str, out: str | None, resume: bool, seed: int, preset: str,
 @click.option("--second", is_flag=True, help="Let the agent move first (you play O).")
 @click.option("--simulations", type=click.IntRange(min=1), default=None, help="Agent's simulations per move.")
 def play(run_dir: str, second: bool, simulations: int | None) -> None:
-    """Play tic-tac-toe against the MuZero agent trained in RUN_DIR (moves 1-9 from stdin)."""
+    """Play a board game (tic-tac-toe or Connect Four) against the MuZero agent trained in RUN_DIR (moves from
+    stdin, numbered from 1)."""
     import numpy as np
 
     from recede.algos import MuZero
-    from recede.envs._tictactoe import TicTacToeEnv, tictactoe_render
+    from recede.envs import make
 
     try:
         agent = MuZero.load(run_dir)
     except (FileNotFoundError, ValueError, KeyError) as e:
         raise click.UsageError(f"RUN_DIR {run_dir}: {e}") from None
-    if agent.config.env != "tictactoe":
-        raise click.UsageError(f"RUN_DIR {run_dir} holds a {agent.config.env} agent; play needs a tictactoe run")
-    env = TicTacToeEnv()
+    if agent.config.env not in _BOARDS:
+        raise click.UsageError(f"RUN_DIR {run_dir} holds a {agent.config.env} agent; play needs a board game run "
+                               f"({', '.join(_BOARDS)})")
+    env = make(agent.config.env)
+    what, n = _BOARDS[agent.config.env], env.num_actions
     obs, info = env.reset()
     human = 1 if second else 0
     moves: list[int] = []
-    click.echo(f"You are {'O' if second else 'X'}. Cells are numbered 1-9, left to right, top to bottom.")
+    click.echo(f"You are {'O' if second else 'X'}. Name a {what} 1-{n}"
+               + (" (left to right, top to bottom)." if what == "cell" else " (left to right)."))
     while True:
         if env.to_play == human:
-            click.echo(tictactoe_render(env.board))
+            click.echo(env.render_board())
             while True:
-                cell = click.prompt("your move", type=click.IntRange(1, 9), err=True)
-                if info["action_mask"][cell - 1]:
+                move = click.prompt("your move", type=click.IntRange(1, n), err=True)
+                if info["action_mask"][move - 1]:
                     break
-                click.echo(f"cell {cell} is taken; choose an empty cell", err=True)
-            a = cell - 1
+                click.echo(f"{what} {move} is full; choose another" if what == "column" else
+                           f"cell {move} is taken; choose an empty cell", err=True)
+            a = move - 1
         else:
             a = int(agent.act(obs[None], np.asarray(info["action_mask"])[None], simulations=simulations)[0])
             click.echo(f"agent plays {a + 1}")
@@ -117,7 +124,7 @@ def play(run_dir: str, second: bool, simulations: int | None) -> None:
         obs, _, term, _, info = env.step(a)
         if term:
             break
-    click.echo(tictactoe_render(env.board))
+    click.echo(env.render_board())
     w = info["winner"]
     outcome = "draw" if w == -1 else ("you win" if w == human else "agent wins")
     click.echo(outcome)

@@ -81,6 +81,11 @@ from recede.envs._tictactoe import TicTacToeEnv, minimax_move, tictactoe_minimax
 __all__ += ["TicTacToeEnv", "tictactoe_minimax", "minimax_move", "tictactoe_winner"]
 register("tictactoe", "recede.envs._tictactoe:TicTacToeEnv", description="two-player tic-tac-toe (self-play)",
          overwrite=True)
+from recede.envs._connect4 import ConnectFourEnv, connect4_move_values, connect4_winner, negamax_move  # noqa: E402
+
+__all__ += ["ConnectFourEnv", "connect4_move_values", "connect4_winner", "negamax_move"]
+register("connect4", "recede.envs._connect4:ConnectFourEnv",
+         description="two-player Connect Four (self-play), with an alpha-beta opponent", overwrite=True)
 
 # Gymnasium's MuJoCo locomotion tasks (actions in [-1, 1]; they terminate when the robot falls), for TD-MPC2.
 for _name in ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5"):

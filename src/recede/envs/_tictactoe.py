@@ -22,8 +22,9 @@ from __future__ import annotations
 from functools import cache
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
+
+from recede.envs._boardgame import BoardGameEnv
 
 __all__ = ["TicTacToeEnv", "tictactoe_minimax", "minimax_move", "tictactoe_winner", "tictactoe_render",
            "TICTACTOE_LINES", "board_symmetries"]
@@ -141,73 +142,33 @@ def tictactoe_render(board: Any) -> str:
     return "\n---------\n".join(rows)
 
 
-class TicTacToeEnv(gym.Env):
+class TicTacToeEnv(BoardGameEnv):
     """Two-player tic-tac-toe; observations and rewards are from the mover's point of view (see module)."""
 
-    metadata = {"render_modes": ["ansi"]}
+    rows = cols = 3
+    num_actions = 9
 
     def __init__(self, render_mode: str | None = None) -> None:
-        if render_mode not in (None, "ansi"):
-            raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.observation_space = gym.spaces.Box(0.0, 1.0, (3, 3, 3), dtype=np.float32)
-        self.action_space = gym.spaces.Discrete(9)
+        super().__init__(render_mode)
         self.symmetries = board_symmetries(3)  # the game is invariant under them (see board_symmetries)
-        self.board = np.zeros(9, dtype=np.int8)
-        self.done = True
 
-    @property
-    def to_play(self) -> int:
-        """0 when X is to move, 1 when O is."""
-        return 0 if int((self.board == 1).sum()) == int((self.board == -1).sum()) else 1
+    def legal_moves(self) -> np.ndarray:
+        return self.board == 0
 
-    def observation(self) -> np.ndarray:
-        p = 1 if self.to_play == 0 else -1
-        obs = np.zeros((3, 3, 3), dtype=np.float32)
-        obs[0] = (self.board == p).reshape(3, 3)
-        obs[1] = (self.board == -p).reshape(3, 3)
-        obs[2] = 1.0 if p == 1 else 0.0
-        return obs
+    def _cell(self, action: int) -> int:
+        return action
 
-    def _info(self) -> dict[str, Any]:
-        return {"action_mask": self.board == 0, "to_play": self.to_play, "board": self.board.copy()}
+    def _wins(self, cell: int) -> bool:
+        return tictactoe_winner(self.board) != 0
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
-        super().reset(seed=seed)
-        self.board = np.zeros(9, dtype=np.int8)
-        if options and "board" in options:
-            b = _as_board(options["board"])
-            if tictactoe_winner(b) != 0 or 0 not in b:
-                raise ValueError("options['board'] must be a position where the game is not over")
-            self.board = np.array(b, dtype=np.int8)
-        self.done = False
-        return self.observation(), self._info()
+    def _check_start(self, board: np.ndarray) -> None:
+        b = _as_board(board)
+        if tictactoe_winner(b) != 0 or 0 not in b:
+            raise ValueError("options['board'] must be a position where the game is not over")
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
-        if self.done:
-            raise RuntimeError("step() called on a finished game; call reset() first")
-        a = int(np.asarray(action).reshape(-1)[0])
-        if not 0 <= a < 9:
-            raise ValueError(f"action must be a cell 0..8, got {a}")
-        mover = self.to_play
-        if self.board[a] != 0:
-            self.done = True
-            info = self._info() | {"winner": 1 - mover, "illegal": True}
-            return self.observation(), -1.0, True, False, info
-        self.board[a] = 1 if mover == 0 else -1
-        w = tictactoe_winner(self.board)
-        info = self._info()
-        if w != 0:
-            self.done = True
-            info["winner"] = mover
-            return self.observation(), 1.0, True, False, info
-        if not (self.board == 0).any():
-            self.done = True
-            info["winner"] = -1
-            return self.observation(), 0.0, True, False, info
-        return self.observation(), 0.0, False, False, info
+    def render_board(self) -> str:
+        return tictactoe_render(self.board)
 
-    def render(self) -> str | None:
-        if self.render_mode == "ansi":
-            return tictactoe_render(self.board)
-        return None
+    def expert_move(self, rng: np.random.Generator | None = None) -> int:
+        """The perfect player's move in the current position (:func:`minimax_move`)."""
+        return minimax_move(self.board, rng)
