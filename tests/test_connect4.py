@@ -149,3 +149,24 @@ def test_muzero_debug_trains_and_plays_the_expert():
     assert row["first_wins"] + row["first_draws"] + row["first_losses"] == 2
     res = play_vs_expert(agent, 3, agent_first=False, simulations=4, seed=1)
     assert sum(res.values()) == 3
+
+
+def test_cli_train_and_play_connect4(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from recede.cli import cli
+
+    run = tmp_path / "c4"
+    runner = CliRunner()
+    res = runner.invoke(cli, ["train", "muzero", "--env", "connect4", "--preset", "debug", "--out", str(run),
+                              "--no-tensorboard"])
+    assert res.exit_code == 0, res.output
+    # the human always names column 4 (then 1..7 once it is full: a full column is refused, the next line read)
+    moves = "\n".join(["4"] * 6 + [str(c) for c in range(1, 8)] * 6) + "\n"
+    res = runner.invoke(cli, ["play", str(run), "--simulations", "4"], input=moves)
+    assert res.exit_code == 0, res.output
+    out = json.loads([ln for ln in res.output.splitlines() if ln.startswith("{")][-1])
+    assert out["result"] in ("you win", "agent wins", "draw") and out["moves"][0] == 4
+    assert "1 2 3 4 5 6 7" in res.output  # the board was drawn with its column numbers
