@@ -1,6 +1,7 @@
 """TD-MPC2 learning benchmark on dm_control (``small`` preset, CPU): return at 20k environment steps.
 
-    python benchmarks/tdmpc2.py --task balance --seed 0            # -> results/tdmpc2_balance_s0.json
+    python benchmarks/tdmpc2.py --task balance --seed 0            # -> results/tdmpc2_balance_mean_s0.json
+    python benchmarks/tdmpc2.py --task balance --seed 1 --execute sample   # -> results/tdmpc2_balance_s1.json
     python benchmarks/tdmpc2.py --task reacher --seed 0 --time-limit 25   # stop after 25 min, record how far
     python benchmarks/tdmpc2.py --report                           # merge -> results/tdmpc2.{json,md,png}
 
@@ -41,7 +42,7 @@ TASKS = {
 
 
 def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
-        eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "sample") -> dict:
+        eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "mean") -> dict:
     from recede.algos import TDMPC2, tdmpc2_preset
 
     torch.set_num_threads(threads)
@@ -194,7 +195,7 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--preset", default="small", choices=["small", "default", "debug"])
     p.add_argument("--device", default="cpu")
-    p.add_argument("--execute", default="sample", choices=["sample", "mean"],
+    p.add_argument("--execute", default="mean", choices=["sample", "mean"],
                    help="act with an elite drawn by its MPPI weight (TD-MPC2) or with the weighted mean")
     p.add_argument("--report", action="store_true")
     a = p.parse_args()
@@ -206,7 +207,7 @@ def main() -> None:
     res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
               a.final_eval, a.execute)
     RESULTS.mkdir(exist_ok=True)
-    tag = "" if a.execute == "sample" else f"_{a.execute}"
+    tag = "" if a.execute == "sample" else f"_{a.execute}"  # (file names of the runs so far)
     out = RESULTS / f"tdmpc2_{a.task}{tag}_s{a.seed}.json"
     out.write_text(json.dumps(res, indent=2, default=float) + "\n")
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))

@@ -193,7 +193,8 @@ def test_planner_is_tdmpc2s_mppi():
     assert (p.samples, p.policy_samples, p.elites, p.iterations, p.horizon) == (512, 24, 64, 6, 3)
     assert p.update_std and (p.std_min, p.std_max) == (0.05, 2.0)
     assert p.temperature == 2.0  # TD-MPC2's 0.5 multiplies returns; ours divides
-    assert p.execute == "sample"  # TD-MPC2 acts with an elite drawn by its weight
+    assert p.execute == "mean"  # TD-MPC2 acts with an elite drawn by its weight: execute="sample" (not the default)
+    assert tdmpc2_planner(TDMPC2Config(env="x", execute="sample"), 3).execute == "sample"
     torch.testing.assert_close(p.init_std, torch.full((3,), 2.0))
 
 

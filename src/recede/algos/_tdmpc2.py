@@ -18,9 +18,9 @@ Two conventions worth knowing:
 - **Temperature.** Our MPPI weighs ``exp(R / temperature)``; TD-MPC2's ``temperature=0.5`` multiplies the
   advantage, so the same search is ``temperature=2.0`` here.
 
-As TD-MPC2, the recipe executes one elite drawn by its MPPI weight (``execute="sample"``; the warm start is
-the weighted mean), plus ``std``-scaled exploration noise while training; ``execute="mean"`` acts with the
-weighted mean instead.
+The recipe acts with MPPI's weighted mean (``execute="mean"``) plus ``std``-scaled exploration noise while
+training; ``execute="sample"`` acts as TD-MPC2 does, with one elite drawn by its weight (the warm start is the
+weighted mean either way). The mean is the default: it evaluated better in our runs (see ``execute``).
 """
 
 from __future__ import annotations
@@ -75,8 +75,9 @@ class TDMPC2Config:
         samples, policy_samples, elites, iterations: MPPI's budget (TD-MPC2: 512, 24, 64, 6).
         temperature: MPPI's ``λ`` (weights ``∝ exp(R/λ)``): TD-MPC2's 0.5 multiplier is 2.0 here.
         std_min, std_max: clamp of MPPI's refit std; a fresh step starts at ``std_max``.
-        execute: ``"sample"`` acts with one elite drawn by its MPPI weight (TD-MPC2, also when evaluating);
-            ``"mean"`` with the weighted mean.
+        execute: ``"mean"`` acts with MPPI's weighted mean; ``"sample"`` with one elite drawn by its weight
+            (TD-MPC2, also when evaluating). The mean is the default because it evaluated better here
+            (benchmarks/README §6: reacher-easy 967 with the mean; 615 and 2 with sampled elites).
         explore: add ``std``-scaled Gaussian noise to executed actions while training.
         eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
         eval_episodes: episodes per evaluation.
@@ -111,7 +112,7 @@ class TDMPC2Config:
     temperature: float = 2.0
     std_min: float = 0.05
     std_max: float = 2.0
-    execute: str = "sample"
+    execute: str = "mean"
     explore: bool = True
     eval_every: int = 0
     eval_episodes: int = 1

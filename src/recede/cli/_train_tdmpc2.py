@@ -109,7 +109,7 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
 @click.option("--samples", type=click.IntRange(min=2), default=None, help="MPPI samples per iteration.")
 @click.option("--horizon", type=click.IntRange(min=1), default=None)
 @click.option("--execute", type=click.Choice(["sample", "mean"]), default=None,
-              help="Act with an elite drawn by its MPPI weight (TD-MPC2, the default) or with the weighted mean.")
+              help="Act with MPPI's weighted mean (the default) or with an elite drawn by its weight (TD-MPC2).")
 @click.option("--no-tensorboard", is_flag=True)
 def tdmpc2(env_name: str, steps: int | None, out: str | None, resume: bool, seed: int, preset: str, size: str | None,
            device: str, compile_: bool, threads: int | None, eval_every: int | None, eval_episodes: int | None,
