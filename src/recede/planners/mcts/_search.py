@@ -37,8 +37,6 @@ Recurrent = Callable[[Any, torch.Tensor], tuple]
 _NO_F64 = np.zeros((1, 1), dtype=np.float64)
 _NO_F32 = np.zeros((1, 1), dtype=np.float32)
 _NO_BOOL = np.zeros(1, dtype=np.bool_)
-_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64, torch.float16: np.float16,
-                 torch.int64: np.int64, torch.int32: np.int32, torch.bool: np.bool_}
 
 
 @dataclass(frozen=True)
@@ -140,32 +138,28 @@ class _Answers:
 
     def load(self, out: Any, n: int) -> np.ndarray:
         """Check ``out`` for ``n`` roots and return the ``answers`` array of the walk."""
-        if not isinstance(out, (tuple, list)) or len(out) != 5:
-            _Search._check_output(out, n, self.A, self.spec, self.buffers)
-        r, d, lg, v, ns = out
-        try:
-            ok = (r.shape == (n,) and d.shape == (n,) and v.shape == (n,) and lg.shape == (n, self.A)
-                  and (not self.fast or ns.shape[0] == n))
-        except AttributeError:
-            ok = False
-        if not ok:
-            _Search._check_output(out, n, self.A, self.spec, self.buffers)
         f32 = torch.float32
-        if not (r.dtype == f32 and d.dtype == f32 and lg.dtype == f32 and v.dtype == f32
-                and r.is_cpu and d.is_cpu and lg.is_cpu and v.is_cpu):
+        try:
+            r, d, lg, v, ns = out
+            ok = (r.shape == (n,) and d.shape == (n,) and v.shape == (n,) and lg.shape == (n, self.A)
+                  and r.dtype == f32 and d.dtype == f32 and lg.dtype == f32 and v.dtype == f32
+                  and r.is_cpu and d.is_cpu and lg.is_cpu and v.is_cpu
+                  and (not self.fast or (ns.shape[0] == n and ns.shape[1:] == self.tail and ns.dtype == f32
+                                         and ns.is_cpu and ns.is_contiguous())))
+        except (TypeError, ValueError, AttributeError):
+            ok = False
+        if not ok:  # the slow path: raise on a wrong structure, shape or type, else convert
             _Search._check_output(out, n, self.A, self.spec, self.buffers)
+            r, d, lg, v, ns = out
             r, d, lg, v = (x.detach().to("cpu", f32) for x in (r, d, lg, v))
+            if self.fast:
+                ns = ns.detach().to("cpu", f32).contiguous()
         b = self.buf
         b[0], b[1] = r.data_ptr(), r.stride(0)
         b[2], b[3] = d.data_ptr(), d.stride(0)
         b[4], b[5], b[6] = lg.data_ptr(), lg.stride(0), lg.stride(1)
         b[7], b[8] = v.data_ptr(), v.stride(0)
         if self.fast:
-            if not (ns.dtype == f32 and ns.is_cpu and ns.is_contiguous()):
-                _Search._check_output(out, n, self.A, self.spec, self.buffers)
-                ns = ns.detach().to("cpu", f32).contiguous()
-            if tuple(ns.shape[1:]) != self.tail:
-                _Search._check_output(out, n, self.A, self.spec, self.buffers)
             b[9] = ns.data_ptr()
         self.keep = (r, d, lg, v, ns)
         return b
@@ -348,10 +342,7 @@ class _Search:
             old_leaves = pytree.tree_leaves(tree.embeddings) if tree is not None else None
             buffers = []
             for i, (leaf, tail) in enumerate(zip(root_leaves, tails, strict=True)):
-                if device.type == "cpu" and leaf.dtype in _NUMPY_DTYPES:  # calloc: no fill pass over B*M rows
-                    buf = torch.from_numpy(np.zeros((B * M,) + tail, dtype=_NUMPY_DTYPES[leaf.dtype]))
-                else:
-                    buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
+                buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
                 if old_leaves is not None:
                     old = old_leaves[i]
                     if tuple(old.shape[2:]) != tail:
