@@ -1,8 +1,9 @@
 """TD-MPC2 learning benchmark on dm_control (``small`` preset, CPU): return at 20k environment steps.
 
-    python benchmarks/tdmpc2.py --task balance --seed 0            # -> results/tdmpc2_balance_mean_s0.json
-    python benchmarks/tdmpc2.py --task balance --seed 1 --execute sample   # -> results/tdmpc2_balance_s1.json
+    python benchmarks/tdmpc2.py --task balance --seed 0 --final-eval 3   # results/tdmpc2_balance_mean_tau0.05_s0.json
+    python benchmarks/tdmpc2.py --task balance --seed 1 --execute sample --tau 0.01   # TD-MPC2's acting and τ
     python benchmarks/tdmpc2.py --task reacher --seed 0 --time-limit 25   # stop after 25 min, record how far
+    python benchmarks/tdmpc2.py --task reacher --seed 0 --save /tmp/agent  # keep the latest agent to replay later
     python benchmarks/tdmpc2.py --report                           # merge -> results/tdmpc2.{json,md,png}
 
 Tasks and targets (issue 5), environment steps = agent steps x action repeat 2 (TD-MPC's convention):
@@ -42,12 +43,15 @@ TASKS = {
 
 
 def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
-        eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "mean") -> dict:
+        eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "mean",
+        save: str | None = None, tau: float | None = None) -> dict:
     from recede.algos import TDMPC2, tdmpc2_preset
 
     torch.set_num_threads(threads)
     spec = TASKS[task]
     overrides = dict(seed=seed, steps=steps, eval_every=eval_every, execute=execute)
+    if tau is not None:
+        overrides["tau"] = tau
     if seed_steps is not None:
         overrides["seed_steps"] = seed_steps
     agent = TDMPC2(spec["env"], config=tdmpc2_preset(spec["env"], preset, **overrides), device=device)
@@ -59,6 +63,8 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
         target = min(steps, agent.env_steps + agent.episode_limit * agent.action_repeat)
         agent.learn(target)
         r = agent.metrics[-1]
+        if save:
+            agent.save(save)  # the latest agent, rewritten atomically after every episode
         print(f"[{time.perf_counter() - start:7.1f}s] {r['kind']:5s} ep {r['episode']} return {r['ret']:7.1f} "
               f"env steps {r['env_steps']} ({r.get('agent_steps_per_s', float('nan')):.2f} agent steps/s)", flush=True)
         # stop before an episode that would end past the limit (the last one's length predicts it)
@@ -79,6 +85,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
     final = float(evals[-1]["ret"]) if evals else float(np.mean([r["ret"] for r in train[-2:]]))
     return {
         "task": task, "env": spec["env"], "seed": seed, "preset": preset, "execute": execute, "steps_target": steps,
+        "tau": agent.config.tau,
         "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
         "stopped_early": stopped_early, "final_return": final, "final_eval_returns": final_evals,
         "final_return_source": "eval" if evals else "mean of last 2 training episodes",
@@ -137,7 +144,7 @@ def report() -> None:
         for r in mine:
             train = [x for x in r["rows"] if x["kind"] != "eval"]
             ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=3,
-                    label=f"recede small, seed {r['seed']}, acts with {r.get('execute', 'mean')} (train episodes)")
+                    label=f"recede small, τ={r['tau']:g}, seed {r['seed']}, {r['execute']} (train episodes)")
             ev = [x for x in r["rows"] if x["kind"] == "eval"]
             if ev:
                 ax.plot([x["env_steps"] for x in ev], [x["ret"] for x in ev], "k*", ms=8)
@@ -148,7 +155,7 @@ def report() -> None:
         ax.set_ylabel("episode return")
         ax.legend(fontsize=7)
         for r in mine:
-            table.append(dict(task=task, seed=r["seed"], execute=r.get("execute", "mean"), env_steps=r["env_steps"],
+            table.append(dict(task=task, seed=r["seed"], execute=r["execute"], tau=r["tau"], env_steps=r["env_steps"],
                               final_return=r["final_return"],
                               source=r["final_return_source"], target=spec["target"],
                               tdmpc2_published=_at(refs["tdmpc2"], r["env_steps"]),
@@ -163,11 +170,11 @@ def report() -> None:
     def f(x: float | None, nd: int = 1) -> str:
         return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
-    lines = ["| task | seed | acts with | env steps | return | (from) | target | TD-MPC2 published | TD-MPC published |"
-             " env steps/s | plan ms | update ms | wall min | stopped early |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for t in table:
-        lines.append(f"| {t['task']} | {t['seed']} | {t['execute']} "
+    lines = ["| task | τ | seed | acts with | env steps | return | (from) | target | TD-MPC2 published "
+             "| TD-MPC published | env steps/s | plan ms | update ms | wall min | stopped early |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for t in sorted(table, key=lambda t: (t["task"], -t["tau"], t["execute"], t["seed"])):
+        lines.append(f"| {t['task']} | {t['tau']:g} | {t['seed']} | {t['execute']} "
                      f"| {t['env_steps']} | {f(t['final_return'])} | {t['source']} | "
                      f"{f(t['target'], 0)} | {f(t['tdmpc2_published'])} | {f(t['tdmpc1_published'])} | "
                      f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
@@ -178,7 +185,8 @@ def report() -> None:
         "published curve has no point within 2.5k steps (TD-MPC2's curves are sampled every 100k; TD-MPC's "
         "every 20k). Published: TD-MPC at 20k reacher-easy 536; TD-MPC2 at 100k reacher-easy 937, "
         "cartpole-balance 998. Acts with: `sample` = one elite drawn by its MPPI weight (TD-MPC2), `mean` = "
-        "the weighted mean.\n\n" + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
+        "the weighted mean. τ: EMA rate of the target Q heads (TD-MPC2's 0.01; the small preset's 0.05).\n\n"
+        + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
     print("\n".join(lines))
 
 
@@ -197,6 +205,8 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--execute", default="mean", choices=["sample", "mean"],
                    help="act with an elite drawn by its MPPI weight (TD-MPC2) or with the weighted mean")
+    p.add_argument("--save", default=None, help="folder to keep the latest agent in (rewritten after each episode)")
+    p.add_argument("--tau", type=float, default=None, help="EMA rate of the target Q heads (default: the preset's)")
     p.add_argument("--report", action="store_true")
     a = p.parse_args()
     if a.report:
@@ -205,10 +215,9 @@ def main() -> None:
     if a.task is None:
         p.error("--task is required (or --report)")
     res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
-              a.final_eval, a.execute)
+              a.final_eval, a.execute, a.save, a.tau)
     RESULTS.mkdir(exist_ok=True)
-    tag = "" if a.execute == "sample" else f"_{a.execute}"  # (file names of the runs so far)
-    out = RESULTS / f"tdmpc2_{a.task}{tag}_s{a.seed}.json"
+    out = RESULTS / f"tdmpc2_{a.task}_{a.execute}_tau{res['tau']:g}_s{a.seed}.json"
     out.write_text(json.dumps(res, indent=2, default=float) + "\n")
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
 

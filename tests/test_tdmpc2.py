@@ -221,6 +221,16 @@ def test_save_load_identical_actions(tmp_path):
         obs, *_ = agent.env.step(a1)
 
 
+def test_evaluate_is_reproducible_and_explore_adds_the_training_noise():
+    agent = _debug_agent()
+    agent.learn()
+    quiet = agent.evaluate(2)
+    assert agent.evaluate(2) == quiet  # seeded episodes, seeded planning
+    noisy = agent.evaluate(2, explore=True)
+    assert agent.evaluate(2, explore=True) == noisy
+    assert noisy != quiet
+
+
 def test_same_seed_same_training():
     a, b = _debug_agent(steps=50), _debug_agent(steps=50)
     ra, rb = a.learn(), b.learn()
@@ -268,6 +278,8 @@ def test_config_errors_name_the_setting():
         tdmpc2_preset("x", "giant")
     with pytest.raises(ValueError, match="execute"):
         TDMPC2Config(env="x", execute="best")
+    with pytest.raises(ValueError, match="tau"):
+        TDMPC2Config(env="x", tau=0.0)
 
 
 def test_cli_train_tdmpc2_passes_its_settings(tmp_path):
@@ -279,8 +291,10 @@ def test_cli_train_tdmpc2_passes_its_settings(tmp_path):
 
     run = tmp_path / "run"
     res = CliRunner().invoke(cli, ["train", "tdmpc2", "--env", "cartpole-balance", "--preset", "debug", "--steps", "40",
-                                   "--seed-steps", "20", "--execute", "mean", "--out", str(run), "--no-tensorboard"])
+                                   "--seed-steps", "20", "--execute", "mean", "--tau", "0.02", "--out", str(run),
+                                   "--no-tensorboard"])
     assert res.exit_code == 0, res.output
     config = json.loads((run / "config.json").read_text())
     assert config["algo"] == "tdmpc2" and config["tdmpc2"]["execute"] == "mean"
+    assert config["tdmpc2"]["tau"] == 0.02
     assert config["tdmpc2"]["steps"] == 40 and config["tdmpc2"]["seed_steps"] == 20

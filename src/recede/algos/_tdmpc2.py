@@ -20,7 +20,8 @@ Two conventions worth knowing:
 
 The recipe acts with MPPI's weighted mean (``execute="mean"``) plus ``std``-scaled exploration noise while
 training; ``execute="sample"`` acts as TD-MPC2 does, with one elite drawn by its weight (the warm start is the
-weighted mean either way). The mean is the default: it evaluated better in our runs (see ``execute``).
+weighted mean either way). The mean is the default, the setting the ``small`` preset's results were measured
+with (see ``execute``).
 """
 
 from __future__ import annotations
@@ -70,14 +71,18 @@ class TDMPC2Config:
         rho: ``ρ``, the per-step weight ``ρ^t`` of the losses over the unrolled horizon.
         consistency_coef, reward_coef, value_coef, termination_coef: weights of the model loss terms.
         entropy_coef: weight of the policy's entropy bonus.
-        tau: EMA rate of the target Q heads (and of the Q scale of the policy loss).
+        tau: EMA rate of the target Q heads (and of the Q scale of the policy loss); TD-MPC2's 0.01. The
+            ``small`` preset uses 0.05: its 20k-step budget is 10k updates, after which the value at 0.01 has
+            propagated to about a third of the return (cartpole-balance: 66–97 predicted against ~180 measured),
+            too little to see rewards beyond the 3-step horizon (benchmarks/README §6).
         discount: ``γ`` (``None``: TD-MPC2's heuristic from the episode length, see :func:`heuristic_discount`).
         samples, policy_samples, elites, iterations: MPPI's budget (TD-MPC2: 512, 24, 64, 6).
         temperature: MPPI's ``λ`` (weights ``∝ exp(R/λ)``): TD-MPC2's 0.5 multiplier is 2.0 here.
         std_min, std_max: clamp of MPPI's refit std; a fresh step starts at ``std_max``.
         execute: ``"mean"`` acts with MPPI's weighted mean; ``"sample"`` with one elite drawn by its weight
-            (TD-MPC2, also when evaluating). The mean is the default because it evaluated better here
-            (benchmarks/README §6: reacher-easy 967 with the mean; 615 and 2 with sampled elites).
+            (TD-MPC2, also when evaluating). The mean is the default, with which the ``small`` preset's results
+            were measured; neither is clearly better (benchmarks/README §6, τ = 0.01: cartpole-balance 846 / 817
+            with the mean, 872 / 838 with sampled elites on the same two seeds).
         explore: add ``std``-scaled Gaussian noise to executed actions while training.
         eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
         eval_episodes: episodes per evaluation.
@@ -131,6 +136,8 @@ class TDMPC2Config:
             raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
         if not 0 < self.rho <= 1:
             raise ValueError(f"rho must be in (0, 1], got {self.rho}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
         if self.execute not in ("sample", "mean"):
             raise ValueError(f"execute must be 'sample' or 'mean', got {self.execute!r}")
 
@@ -145,10 +152,11 @@ class TDMPC2Config:
         return dataclasses.asdict(self)
 
 
-# "small" is sized for 2 CPU cores (benchmarks/tdmpc2.py); "debug" for tests and smoke runs.
+# "small" is sized for 2 CPU cores and 20k env steps (benchmarks/tdmpc2.py): a smaller model and faster
+# target heads; "default" is the paper's; "debug" for tests and smoke runs.
 TDMPC2_PRESETS: dict[str, dict[str, Any]] = {
     "default": dict(size="default"),
-    "small": dict(size="small", steps=20_000),
+    "small": dict(size="small", steps=20_000, tau=0.05),
     "debug": dict(size="debug", steps=400, seed_steps=60, batch_size=16, samples=32, policy_samples=4, elites=8,
                   iterations=2, max_episode_steps=50),
 }
@@ -553,8 +561,9 @@ class TDMPC2:
         return any(len(e) >= self.config.horizon for e in self.buffer)
 
     @torch.no_grad()
-    def evaluate(self, episodes: int = 1, *, seed: int = 1_000_000) -> list[float]:
-        """Returns of ``episodes`` noise-free MPC episodes on a fresh copy of the env (seeds ``seed + i``)."""
+    def evaluate(self, episodes: int = 1, *, seed: int = 1_000_000, explore: bool = False) -> list[float]:
+        """Returns of ``episodes`` MPC episodes on a fresh copy of the env (seeds ``seed + i``); noise-free
+        unless ``explore`` (then with the training's exploration noise)."""
         rets = []
         env = make_env(self.config.env) if isinstance(self.config.env, str) else self.env
         for i in range(episodes):
@@ -562,7 +571,7 @@ class TDMPC2:
             self.reset(seed + i)
             total, t, done = 0.0, 0, False
             while not done and t < self.episode_limit:
-                obs, r, term, trunc, _ = env.step(self.act(obs))
+                obs, r, term, trunc, _ = env.step(self.act(obs, explore=explore))
                 total += float(r)
                 t += 1
                 done = term or trunc
