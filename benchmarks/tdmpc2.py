@@ -4,6 +4,7 @@
     python benchmarks/tdmpc2.py --task balance --seed 1 --execute sample --tau 0.01   # TD-MPC2's acting and τ
     python benchmarks/tdmpc2.py --task reacher --seed 0 --time-limit 25   # stop after 25 min, record how far
     python benchmarks/tdmpc2.py --task reacher --seed 0 --save /tmp/agent  # keep the latest agent to replay later
+    python benchmarks/tdmpc2.py --rescore /tmp/agent --final-eval 10  # more evaluation episodes of a saved run
     python benchmarks/tdmpc2.py --report                           # merge -> results/tdmpc2.{json,md,png}
 
 Tasks and targets (issue 5), environment steps = agent steps x action repeat 2 (TD-MPC's convention):
@@ -14,7 +15,10 @@ Tasks and targets (issue 5), environment steps = agent steps x action repeat 2 (
 The published curves come from /work/shared/reference-results/tdmpc2/ (the TD-MPC2 repository's results
 folder, and TD-MPC's own curves as ``tdmpc1_*``). The "return at N steps" of a run is its last
 noise-free evaluation (``--eval-every``, ``--final-eval``), else the mean of its last two training episodes (which carry
-exploration noise). Wall time includes env steps, planning and updates; ``torch.set_num_threads(--threads)``.
+exploration noise). TD-MPC and TD-MPC2 evaluate 10 episodes; reacher's returns are all-or-nothing per episode
+(~0 or ~950), so fewer episodes say little. ``--rescore DIR`` takes a run's final agent saved with ``--save``
+and evaluates it on further episodes (seeds after those already recorded) up to ``--final-eval`` in all.
+Wall time includes env steps, planning and updates; ``torch.set_num_threads(--threads)``.
 """
 
 from __future__ import annotations
@@ -72,7 +76,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
             stopped_early = agent.env_steps < steps
             break
     wall = time.perf_counter() - start
-    final_evals = agent.evaluate(final_eval) if final_eval else []
+    final_evals = agent.evaluate(final_eval, seed=EVAL_SEED) if final_eval else []
     if final_evals:
         print(f"final evaluation ({final_eval} noise-free episodes): {final_evals}", flush=True)
     rows = agent.metrics
@@ -98,6 +102,63 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
         "machine": {"cpu": platform.processor() or platform.machine(), "threads": threads, "torch": torch.__version__,
                     "device": device},
     }
+
+
+EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed EVAL_SEED + i
+
+
+def result_path(task: str, execute: str, tau: float, seed: int) -> Path:
+    return RESULTS / f"tdmpc2_{task}_{execute}_tau{tau:g}_s{seed}.json"
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    """Write ``obj`` to ``path`` atomically (a crash leaves the old file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=float) + "\n")
+    os.replace(tmp, path)
+
+
+def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
+    """Evaluate the final agent of a finished run (saved with ``--save``) on more noise-free episodes.
+
+    The agent must be the one the result file records (same env, seed, τ, acting, env steps and updates);
+    episodes already recorded are kept and the new ones continue their seeds, so the result equals
+    ``--final-eval episodes`` at the end of the run.
+    """
+    from recede._io import load_checkpoint
+    from recede.algos import TDMPC2
+
+    torch.set_num_threads(threads)
+    agent = TDMPC2.load(agent_dir)
+    saved = load_checkpoint(agent_dir)[1]  # the step counts at saving (a loaded agent holds no replay data)
+    c = agent.config
+    task = next((t for t, spec in TASKS.items() if spec["env"] == c.env), None)
+    if task is None:
+        raise SystemExit(f"--rescore: {agent_dir} is an agent of {c.env!r}, not of a task here ({sorted(TASKS)})")
+    path = result_path(task, c.execute, c.tau, c.seed)
+    if not path.is_file():
+        raise SystemExit(f"--rescore: no result file {path} for this agent ({c.env}, seed {c.seed}, τ {c.tau:g})")
+    res = json.loads(path.read_text())
+    if (res["env_steps"], res["updates"]) != (saved["env_steps"], saved["updates"]):
+        raise SystemExit(f"--rescore: {path.name} records {res['env_steps']} env steps / {res['updates']} updates, "
+                         f"the agent in {agent_dir} has {saved['env_steps']} / {saved['updates']}: "
+                         "not the run's final agent")
+    done = list(res["final_eval_returns"])
+    if episodes <= len(done):
+        raise SystemExit(f"--final-eval must exceed the {len(done)} episodes {path.name} already has, got {episodes}")
+    start = time.perf_counter()
+    more = agent.evaluate(episodes - len(done), seed=EVAL_SEED + len(done))
+    print(f"episodes {len(done)}..{episodes - 1}: {more}", flush=True)
+    res["final_eval_returns"] = done + more
+    res["final_return"] = float(np.mean(res["final_eval_returns"]))
+    res["final_return_source"] = "eval"
+    evals = [r for r in res["rows"] if r["kind"] == "eval"]
+    if evals:
+        evals[-1]["ret"] = res["final_return"]
+    res["rescored"] = dict(agent=str(agent_dir), episodes_before=len(done), eval_s=time.perf_counter() - start)
+    _write_json(path, res)
+    return res
 
 
 def _reference(algo: str, task: str) -> tuple[np.ndarray, np.ndarray] | None:
@@ -156,7 +217,7 @@ def report() -> None:
         ax.legend(fontsize=7)
         for r in mine:
             table.append(dict(task=task, seed=r["seed"], execute=r["execute"], tau=r["tau"], env_steps=r["env_steps"],
-                              final_return=r["final_return"],
+                              final_return=r["final_return"], eval_episodes=len(r["final_eval_returns"]),
                               source=r["final_return_source"], target=spec["target"],
                               tdmpc2_published=_at(refs["tdmpc2"], r["env_steps"]),
                               tdmpc1_published=_at(refs["tdmpc1"], r["env_steps"]),
@@ -165,17 +226,24 @@ def report() -> None:
     fig.suptitle("TD-MPC2 (recede, small preset, CPU) beside the published curves (TD-MPC2 repository results)")
     fig.tight_layout()
     fig.savefig(RESULTS / "tdmpc2.png", dpi=110)
-    (RESULTS / "tdmpc2.json").write_text(json.dumps({"runs": table}, indent=2) + "\n")
+    settings = _by_setting(table)
+    _write_json(RESULTS / "tdmpc2.json", {"settings": settings, "runs": table})
 
     def f(x: float | None, nd: int = 1) -> str:
         return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
-    lines = ["| task | τ | seed | acts with | env steps | return | (from) | target | TD-MPC2 published "
+    head = ["| task | τ | acts with | seeds | mean return | min | max | target | TD-MPC published (mean of 5 seeds) |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    for g in settings:
+        head.append(f"| {g['task']} | {g['tau']:g} | {g['execute']} | {', '.join(map(str, g['seeds']))} "
+                    f"| **{f(g['mean_return'])}** | {f(g['min_return'])} | {f(g['max_return'])} "
+                    f"| {f(g['target'], 0)} | {f(g['tdmpc1_published'])} |")
+    lines = ["| task | τ | seed | acts with | env steps | return | (from) | eval episodes | target | TD-MPC2 published "
              "| TD-MPC published | env steps/s | plan ms | update ms | wall min | stopped early |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in sorted(table, key=lambda t: (t["task"], -t["tau"], t["execute"], t["seed"])):
         lines.append(f"| {t['task']} | {t['tau']:g} | {t['seed']} | {t['execute']} "
-                     f"| {t['env_steps']} | {f(t['final_return'])} | {t['source']} | "
+                     f"| {t['env_steps']} | {f(t['final_return'])} | {t['source']} | {t['eval_episodes']} | "
                      f"{f(t['target'], 0)} | {f(t['tdmpc2_published'])} | {f(t['tdmpc1_published'])} | "
                      f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
                      f"{f(t['wall_min'])} | {t['stopped_early']} |")
@@ -186,8 +254,25 @@ def report() -> None:
         "every 20k). Published: TD-MPC at 20k reacher-easy 536; TD-MPC2 at 100k reacher-easy 937, "
         "cartpole-balance 998. Acts with: `sample` = one elite drawn by its MPPI weight (TD-MPC2), `mean` = "
         "the weighted mean. τ: EMA rate of the target Q heads (TD-MPC2's 0.01; the small preset's 0.05).\n\n"
+        "Each setting over its seeds (the published figures are means over seeds, each seed's the mean of 10 "
+        "evaluation episodes):\n\n" + "\n".join(head) + "\n\nEach run:\n\n"
         + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
-    print("\n".join(lines))
+    print("\n".join(head + [""] + lines))
+
+
+def _by_setting(table: list[dict]) -> list[dict]:
+    """Runs grouped by (task, τ, acting): the seeds, and the mean / min / max of their returns."""
+    groups: dict[tuple, list[dict]] = {}
+    for t in table:
+        groups.setdefault((t["task"], t["tau"], t["execute"]), []).append(t)
+    out = []
+    for (task, tau, execute), runs in sorted(groups.items(), key=lambda kv: (kv[0][0], -kv[0][1], kv[0][2])):
+        rets = [r["final_return"] for r in runs]
+        out.append(dict(task=task, tau=tau, execute=execute, seeds=sorted(r["seed"] for r in runs),
+                        mean_return=float(np.mean(rets)), min_return=float(np.min(rets)),
+                        max_return=float(np.max(rets)), target=runs[0]["target"],
+                        tdmpc1_published=runs[0]["tdmpc1_published"]))
+    return out
 
 
 def main() -> None:
@@ -197,7 +282,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20_000, help="environment steps (agent steps x 2)")
     p.add_argument("--seed-steps", type=int, default=None, help="random agent steps first (default: TD-MPC2's)")
     p.add_argument("--eval-every", type=int, default=0, help="noise-free evaluation every N env steps (0: never)")
-    p.add_argument("--final-eval", type=int, default=0, help="noise-free evaluation episodes at the end")
+    p.add_argument("--final-eval", type=int, default=0,
+                   help="noise-free evaluation episodes at the end (TD-MPC2 evaluates 10)")
     p.add_argument("--time-limit", type=float, default=None,
                    help="stop training before an episode that would end after this many minutes")
     p.add_argument("--threads", type=int, default=1)
@@ -207,18 +293,22 @@ def main() -> None:
                    help="act with an elite drawn by its MPPI weight (TD-MPC2) or with the weighted mean")
     p.add_argument("--save", default=None, help="folder to keep the latest agent in (rewritten after each episode)")
     p.add_argument("--tau", type=float, default=None, help="EMA rate of the target Q heads (default: the preset's)")
+    p.add_argument("--rescore", metavar="DIR", default=None,
+                   help="evaluate a finished run's agent saved in DIR up to --final-eval episodes in all")
     p.add_argument("--report", action="store_true")
     a = p.parse_args()
     if a.report:
         report()
         return
+    if a.rescore:
+        res = rescore(a.rescore, a.final_eval, a.threads)
+        print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
+        return
     if a.task is None:
-        p.error("--task is required (or --report)")
+        p.error("--task is required (or --report, --rescore)")
     res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
               a.final_eval, a.execute, a.save, a.tau)
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / f"tdmpc2_{a.task}_{a.execute}_tau{res['tau']:g}_s{a.seed}.json"
-    out.write_text(json.dumps(res, indent=2, default=float) + "\n")
+    _write_json(result_path(a.task, a.execute, res["tau"], a.seed), res)
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
 
 
