@@ -1,6 +1,6 @@
 """TD-MPC2 learning benchmark on dm_control (``small`` preset, CPU): return at 20k environment steps.
 
-    python benchmarks/tdmpc2.py --task balance --seed 0 --final-eval 3   # results/tdmpc2_balance_mean_tau0.05_s0.json
+    python benchmarks/tdmpc2.py --task balance --seed 0               # results/tdmpc2_balance_mean_tau0.05_s0.json
     python benchmarks/tdmpc2.py --task balance --seed 1 --execute sample --tau 0.01   # TD-MPC2's acting and τ
     python benchmarks/tdmpc2.py --task reacher --seed 0 --time-limit 25   # stop after 25 min, record how far
     python benchmarks/tdmpc2.py --task reacher --seed 0 --save /tmp/agent  # keep the latest agent to replay later
@@ -282,8 +282,8 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=20_000, help="environment steps (agent steps x 2)")
     p.add_argument("--seed-steps", type=int, default=None, help="random agent steps first (default: TD-MPC2's)")
     p.add_argument("--eval-every", type=int, default=0, help="noise-free evaluation every N env steps (0: never)")
-    p.add_argument("--final-eval", type=int, default=0,
-                   help="noise-free evaluation episodes at the end (TD-MPC2 evaluates 10)")
+    p.add_argument("--final-eval", type=int, default=10,
+                   help="noise-free evaluation episodes at the end (TD-MPC and TD-MPC2 evaluate 10; 0: none)")
     p.add_argument("--time-limit", type=float, default=None,
                    help="stop training before an episode that would end after this many minutes")
     p.add_argument("--threads", type=int, default=1)
