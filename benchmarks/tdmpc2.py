@@ -190,6 +190,9 @@ def report() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from recede.algos import tdmpc2_preset
+
+    preset = tdmpc2_preset(TASKS["balance"]["env"], "small")
     runs = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / "tdmpc2_*_s*.json")))]
     if not runs:
         raise SystemExit("no results/tdmpc2_*_s*.json yet: run a task first")
@@ -202,13 +205,18 @@ def report() -> None:
             if ref is not None:
                 keep = ref[0] <= 110_000
                 ax.plot(ref[0][keep], ref[1][keep], "--o", ms=4, label=f"{algo} (published points, mean of seeds)")
-        for r in mine:
+        # the preset as it is; runs at other settings are in the table only (they crowd the plot)
+        current = [r for r in mine if r["tau"] == preset.tau and r["execute"] == preset.execute]
+        for r in current:
             train = [x for x in r["rows"] if x["kind"] != "eval"]
-            ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=3,
-                    label=f"recede small, τ={r['tau']:g}, seed {r['seed']}, {r['execute']} (train episodes)")
+            ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=2, lw=0.8, alpha=0.7,
+                    label=f"recede small, seed {r['seed']} (train episodes)")
             ev = [x for x in r["rows"] if x["kind"] == "eval"]
             if ev:
-                ax.plot([x["env_steps"] for x in ev], [x["ret"] for x in ev], "k*", ms=8)
+                ax.plot([x["env_steps"] for x in ev], [x["ret"] for x in ev], "k*", ms=7)
+        if current:
+            ax.plot([np.mean([r["env_steps"] for r in current])], [np.mean([r["final_return"] for r in current])],
+                    "rD", ms=9, label=f"recede small, mean of {len(current)} seeds' evaluations")
         ax.axhline(spec["target"], color="grey", lw=0.8, label=f"target {spec['target']:.0f} at 20k")
         ax.set_xlim(0, 105_000)
         ax.set_title(spec["env"])
@@ -223,7 +231,8 @@ def report() -> None:
                               tdmpc1_published=_at(refs["tdmpc1"], r["env_steps"]),
                               env_steps_per_s=r["env_steps_per_s"], plan_ms=r["plan_ms"], update_ms=r["update_ms"],
                               wall_min=r["wall_s"] / 60, stopped_early=r["stopped_early"]))
-    fig.suptitle("TD-MPC2 (recede, small preset, CPU) beside the published curves (TD-MPC2 repository results)")
+    fig.suptitle(f"TD-MPC2 (recede, small preset: τ={preset.tau:g}, acts with the {preset.execute}; CPU) beside the "
+                 "published curves (TD-MPC2 repository results)")
     fig.tight_layout()
     fig.savefig(RESULTS / "tdmpc2.png", dpi=110)
     settings = _by_setting(table)
