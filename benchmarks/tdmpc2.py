@@ -36,6 +36,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from recede._io import atomic_write_json, load_checkpoint
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 REFERENCE = Path(os.environ.get("RECEDE_REFERENCE", "/work/shared/reference-results/tdmpc2"))
@@ -111,14 +113,6 @@ def result_path(task: str, execute: str, tau: float, seed: int) -> Path:
     return RESULTS / f"tdmpc2_{task}_{execute}_tau{tau:g}_s{seed}.json"
 
 
-def _write_json(path: Path, obj: dict) -> None:
-    """Write ``obj`` to ``path`` atomically (a crash leaves the old file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=float) + "\n")
-    os.replace(tmp, path)
-
-
 def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
     """Evaluate the final agent of a finished run (saved with ``--save``) on more noise-free episodes.
 
@@ -126,7 +120,6 @@ def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
     episodes already recorded are kept and the new ones continue their seeds, so the result equals
     ``--final-eval episodes`` at the end of the run.
     """
-    from recede._io import load_checkpoint
     from recede.algos import TDMPC2
 
     torch.set_num_threads(threads)
@@ -157,7 +150,7 @@ def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
     if evals:
         evals[-1]["ret"] = res["final_return"]
     res["rescored"] = dict(agent=str(agent_dir), episodes_before=len(done), eval_s=time.perf_counter() - start)
-    _write_json(path, res)
+    atomic_write_json(path, res)
     return res
 
 
@@ -236,7 +229,7 @@ def report() -> None:
     fig.tight_layout()
     fig.savefig(RESULTS / "tdmpc2.png", dpi=110)
     settings = _by_setting(table)
-    _write_json(RESULTS / "tdmpc2.json", {"settings": settings, "runs": table})
+    atomic_write_json(RESULTS / "tdmpc2.json", {"settings": settings, "runs": table})
 
     def f(x: float | None, nd: int = 1) -> str:
         return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
@@ -317,7 +310,7 @@ def main() -> None:
         p.error("--task is required (or --report, --rescore)")
     res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
               a.final_eval, a.execute, a.save, a.tau)
-    _write_json(result_path(a.task, a.execute, res["tau"], a.seed), res)
+    atomic_write_json(result_path(a.task, a.execute, res["tau"], a.seed), res)
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
 
 

@@ -27,7 +27,7 @@ def _debug_run(bench, tmp_path, final_eval: int) -> tuple[dict, Path, Path]:
     agent_dir = tmp_path / "agent"
     res = bench.run("reacher", 3, 240, 1, None, None, 0, "debug", "cpu", final_eval=final_eval, save=str(agent_dir))
     path = bench.result_path("reacher", res["execute"], res["tau"], 3)
-    bench._write_json(path, res)
+    bench.atomic_write_json(path, res)
     return res, path, agent_dir
 
 
@@ -50,7 +50,7 @@ def test_rescore_continues_the_runs_evaluation_seeds(bench, tmp_path):
 
 def test_rescore_refuses_an_agent_that_is_not_the_runs_final_one(bench, tmp_path):
     res, path, agent_dir = _debug_run(bench, tmp_path, final_eval=1)
-    bench._write_json(path, {**res, "updates": res["updates"] + 1})
+    bench.atomic_write_json(path, {**res, "updates": res["updates"] + 1})
     with pytest.raises(SystemExit, match="not the run's final agent"):
         bench.rescore(str(agent_dir), 2, 1)
     path.unlink()
