@@ -43,14 +43,14 @@ RESULTS = HERE / "results"
 REFERENCE = Path(os.environ.get("RECEDE_REFERENCE", "/work/shared/reference-results/tdmpc2"))
 
 TASKS = {
-    "balance": dict(env="dmc:cartpole-balance", ref="cartpole-balance", target=900.0),
-    "reacher": dict(env="dmc:reacher-easy", ref="reacher-easy", target=500.0),
+    "balance": dict(env="dmc:cartpole-balance", ref="cartpole-balance", target=900.0, action_repeat=2),
+    "reacher": dict(env="dmc:reacher-easy", ref="reacher-easy", target=500.0, action_repeat=4),
 }
 
 
 def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
         eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "mean",
-        save: str | None = None, tau: float | None = None) -> dict:
+        save: str | None = None, tau: float | None = None, action_repeat: int | None = None) -> dict:
     from recede.algos import TDMPC2, tdmpc2_preset
 
     torch.set_num_threads(threads)
@@ -60,6 +60,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
         overrides["tau"] = tau
     if seed_steps is not None:
         overrides["seed_steps"] = seed_steps
+    overrides["action_repeat"] = spec["action_repeat"] if action_repeat is None else action_repeat
     agent = TDMPC2(spec["env"], config=tdmpc2_preset(spec["env"], preset, **overrides), device=device)
     start = time.perf_counter()
     deadline = None if time_limit_min is None else start + 60 * time_limit_min
@@ -91,7 +92,8 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
     final = float(evals[-1]["ret"]) if evals else float(np.mean([r["ret"] for r in train[-2:]]))
     return {
         "task": task, "env": spec["env"], "seed": seed, "preset": preset, "execute": execute, "steps_target": steps,
-        "tau": agent.config.tau,
+        "tau": agent.config.tau, "action_repeat": agent.action_repeat, "seed_steps_setting": agent.config.seed_steps,
+        "seed_steps": agent.seed_steps,
         "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
         "stopped_early": stopped_early, "final_return": final, "final_eval_returns": final_evals,
         "final_return_source": "eval" if evals else "mean of last 2 training episodes",
@@ -109,8 +111,19 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
 EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed EVAL_SEED + i
 
 
-def result_path(task: str, execute: str, tau: float, seed: int) -> Path:
-    return RESULTS / f"tdmpc2_{task}_{execute}_tau{tau:g}_s{seed}.json"
+def result_path(task: str, execute: str, tau: float, seed: int, action_repeat: int = 2,
+                seed_steps: int | None = None) -> Path:
+    """``results/tdmpc2_TASK_ACTING_tauT[_arN][_seedK]_sS.json``; action repeat 2 and TD-MPC2's seed phase
+    (``seed_steps=None``) are left out of the name, as in the files that predate those options."""
+    repeat = "" if action_repeat == 2 else f"_ar{action_repeat}"
+    phase = "" if seed_steps is None else f"_seed{seed_steps}"
+    return RESULTS / f"tdmpc2_{task}_{execute}_tau{tau:g}{repeat}{phase}_s{seed}.json"
+
+
+def result_file(res: dict) -> Path:
+    """Where the result ``res`` of :func:`run` is kept."""
+    return result_path(res["task"], res["execute"], res["tau"], res["seed"], res["action_repeat"],
+                       res["seed_steps_setting"])
 
 
 def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
@@ -129,7 +142,7 @@ def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
     task = next((t for t, spec in TASKS.items() if spec["env"] == c.env), None)
     if task is None:
         raise SystemExit(f"--rescore: {agent_dir} is an agent of {c.env!r}, not of a task here ({sorted(TASKS)})")
-    path = result_path(task, c.execute, c.tau, c.seed)
+    path = result_path(task, c.execute, c.tau, c.seed, agent.action_repeat, c.seed_steps)
     if not path.is_file():
         raise SystemExit(f"--rescore: no result file {path} for this agent ({c.env}, seed {c.seed}, τ {c.tau:g})")
     res = json.loads(path.read_text())
@@ -199,7 +212,8 @@ def report() -> None:
                 keep = ref[0] <= 110_000
                 ax.plot(ref[0][keep], ref[1][keep], "--o", ms=4, label=f"{algo} (published points, mean of seeds)")
         # the preset as it is; runs at other settings are in the table only (they crowd the plot)
-        current = [r for r in mine if r["tau"] == preset.tau and r["execute"] == preset.execute]
+        current = [r for r in mine if r["tau"] == preset.tau and r["execute"] == preset.execute
+                   and r.get("action_repeat", 2) == spec["action_repeat"] and r.get("seed_steps_setting") is None]
         for r in current:
             train = [x for x in r["rows"] if x["kind"] != "eval"]
             ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=2, lw=0.8, alpha=0.7,
@@ -213,11 +227,13 @@ def report() -> None:
         ax.axhline(spec["target"], color="grey", lw=0.8, label=f"target {spec['target']:.0f} at 20k")
         ax.set_xlim(0, 105_000)
         ax.set_title(spec["env"])
-        ax.set_xlabel("environment steps (action repeat 2)")
+        ax.set_xlabel(f"environment steps (recede: action repeat {spec['action_repeat']})")
         ax.set_ylabel("episode return")
         ax.legend(fontsize=7)
         for r in mine:
-            table.append(dict(task=task, seed=r["seed"], execute=r["execute"], tau=r["tau"], env_steps=r["env_steps"],
+            table.append(dict(task=task, seed=r["seed"], execute=r["execute"], tau=r["tau"],
+                              action_repeat=r.get("action_repeat", 2), seed_steps=r.get("seed_steps_setting"),
+                              env_steps=r["env_steps"],
                               final_return=r["final_return"], eval_episodes=len(r["final_eval_returns"]),
                               source=r["final_return_source"], target=spec["target"],
                               tdmpc2_published=_at(refs["tdmpc2"], r["env_steps"]),
@@ -234,17 +250,24 @@ def report() -> None:
     def f(x: float | None, nd: int = 1) -> str:
         return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
-    head = ["| task | τ | acts with | seeds | mean return | min | max | target | TD-MPC published (mean of 5 seeds) |",
-            "|---|---|---|---|---|---|---|---|---|"]
+    def phase(n: int | None) -> str:
+        return "TD-MPC2's" if n is None else f"{n} agent steps"
+
+    head = ["| task | action repeat | seed phase | τ | acts with | seeds | mean return | min | max | target "
+            "| TD-MPC published (mean of 5 seeds) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for g in settings:
-        head.append(f"| {g['task']} | {g['tau']:g} | {g['execute']} | {', '.join(map(str, g['seeds']))} "
+        head.append(f"| {g['task']} | {g['action_repeat']} | {phase(g['seed_steps'])} | {g['tau']:g} | {g['execute']} "
+                    f"| {', '.join(map(str, g['seeds']))} "
                     f"| **{f(g['mean_return'])}** | {f(g['min_return'])} | {f(g['max_return'])} "
                     f"| {f(g['target'], 0)} | {f(g['tdmpc1_published'])} |")
-    lines = ["| task | τ | seed | acts with | env steps | return | (from) | eval episodes | target | TD-MPC2 published "
-             "| TD-MPC published | env steps/s | plan ms | update ms | wall min | stopped early |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for t in sorted(table, key=lambda t: (t["task"], -t["tau"], t["execute"], t["seed"])):
-        lines.append(f"| {t['task']} | {t['tau']:g} | {t['seed']} | {t['execute']} "
+    lines = ["| task | action repeat | seed phase | τ | seed | acts with | env steps | return | (from) | eval episodes "
+             "| target | TD-MPC2 published | TD-MPC published | env steps/s | plan ms | update ms | wall min "
+             "| stopped early |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for t in sorted(table, key=_setting_order):
+        lines.append(f"| {t['task']} | {t['action_repeat']} | {phase(t['seed_steps'])} | {t['tau']:g} | {t['seed']} "
+                     f"| {t['execute']} "
                      f"| {t['env_steps']} | {f(t['final_return'])} | {t['source']} | {t['eval_episodes']} | "
                      f"{f(t['target'], 0)} | {f(t['tdmpc2_published'])} | {f(t['tdmpc1_published'])} | "
                      f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
@@ -262,15 +285,21 @@ def report() -> None:
     print("\n".join(head + [""] + lines))
 
 
+def _setting_order(t: dict) -> tuple:
+    return (t["task"], -t["action_repeat"], t["seed_steps"] or 0, -t["tau"], t["execute"], t["seed"])
+
+
 def _by_setting(table: list[dict]) -> list[dict]:
-    """Runs grouped by (task, τ, acting): the seeds, and the mean / min / max of their returns."""
+    """Runs grouped by setting (task, action repeat, seed phase, τ, acting): the seeds, and the mean / min / max
+    of their returns."""
     groups: dict[tuple, list[dict]] = {}
-    for t in table:
-        groups.setdefault((t["task"], t["tau"], t["execute"]), []).append(t)
+    for t in sorted(table, key=_setting_order):
+        groups.setdefault((t["task"], t["action_repeat"], t["seed_steps"], t["tau"], t["execute"]), []).append(t)
     out = []
-    for (task, tau, execute), runs in sorted(groups.items(), key=lambda kv: (kv[0][0], -kv[0][1], kv[0][2])):
+    for (task, repeat, seed_steps, tau, execute), runs in groups.items():
         rets = [r["final_return"] for r in runs]
-        out.append(dict(task=task, tau=tau, execute=execute, seeds=sorted(r["seed"] for r in runs),
+        out.append(dict(task=task, action_repeat=repeat, seed_steps=seed_steps, tau=tau, execute=execute,
+                        seeds=sorted(r["seed"] for r in runs),
                         mean_return=float(np.mean(rets)), min_return=float(np.min(rets)),
                         max_return=float(np.max(rets)), target=runs[0]["target"],
                         tdmpc1_published=runs[0]["tdmpc1_published"]))
@@ -294,6 +323,8 @@ def main() -> None:
     p.add_argument("--execute", default="mean", choices=["sample", "mean"],
                    help="act with an elite drawn by its MPPI weight (TD-MPC2) or with the weighted mean")
     p.add_argument("--save", default=None, help="folder to keep the latest agent in (rewritten after each episode)")
+    p.add_argument("--action-repeat", type=int, default=None,
+                   help="physics steps per agent step (default: the task's, see TASKS)")
     p.add_argument("--tau", type=float, default=None, help="EMA rate of the target Q heads (default: the preset's)")
     p.add_argument("--rescore", metavar="DIR", default=None,
                    help="evaluate a finished run's agent saved in DIR up to --final-eval episodes in all")
@@ -309,8 +340,8 @@ def main() -> None:
     if a.task is None:
         p.error("--task is required (or --report, --rescore)")
     res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
-              a.final_eval, a.execute, a.save, a.tau)
-    atomic_write_json(result_path(a.task, a.execute, res["tau"], a.seed), res)
+              a.final_eval, a.execute, a.save, a.tau, a.action_repeat)
+    atomic_write_json(result_file(res), res)
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
 
 

@@ -298,3 +298,29 @@ def test_cli_train_tdmpc2_passes_its_settings(tmp_path):
     assert config["algo"] == "tdmpc2" and config["tdmpc2"]["execute"] == "mean"
     assert config["tdmpc2"]["tau"] == 0.02
     assert config["tdmpc2"]["steps"] == 40 and config["tdmpc2"]["seed_steps"] == 20
+
+
+def test_action_repeat_builds_the_dmc_env_and_counts_its_steps(tmp_path):
+    pytest.importorskip("dm_control")
+    cfg = tdmpc2_preset("dmc:reacher-easy", "debug", action_repeat=4, steps=40, seed_steps=5, max_episode_steps=5)
+    agent = TDMPC2("dmc:reacher-easy", config=cfg)
+    assert agent.env.unwrapped.action_repeat == agent.action_repeat == 4
+    assert TDMPC2("dmc:reacher-easy", config=cfg.replace(max_episode_steps=None)).episode_limit == 250  # 1000 / 4
+    agent.learn()
+    assert agent.env_steps == 4 * agent.agent_steps >= 40
+    agent.save(tmp_path / "agent")
+    twin = TDMPC2.load(tmp_path / "agent")
+    assert twin.config.action_repeat == 4 and twin.env.unwrapped.action_repeat == 4
+    assert twin.evaluate(1) == agent.evaluate(1)
+
+
+def test_action_repeat_errors_name_the_setting():
+    with pytest.raises(ValueError, match="action_repeat"):
+        TDMPC2Config(env="x", action_repeat=0)
+    with pytest.raises(ValueError, match="action_repeat is a setting of the dmc"):
+        TDMPC2("cartpole-balance", config=tdmpc2_preset("cartpole-balance", "debug", action_repeat=2))
+    pytest.importorskip("dm_control")
+    from recede.envs import make
+
+    with pytest.raises(ValueError, match="action_repeat=4 in the config, but the env given repeats 2"):
+        TDMPC2(make("dmc:reacher-easy"), config=tdmpc2_preset("dmc:reacher-easy", "debug", action_repeat=4))

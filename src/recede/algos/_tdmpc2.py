@@ -60,6 +60,9 @@ class TDMPC2Config:
         seed: seeds env resets, random actions, initialisation, batches and planning noise.
         size: model size, a key of ``recede.models.TDMPC2_SIZES`` (``"small"`` ~1M, ``"default"`` ~5M).
         steps: environment steps to train for (agent steps × action repeat).
+        action_repeat: physics-control steps per agent step, passed to the env when it is built by name
+            (``None``: the env's own, 2 for ``dmc:*``). TD-MPC2 repeats 2 on every dm_control task; TD-MPC
+            repeats 4 by default (8 on cartpole, 2 on walker), which is the setting of its published curves.
         seed_steps: agent steps of random actions before the first update (``None``: max(1000, 5 episodes)).
         max_episode_steps: cut episodes to this many agent steps (``None``: the env's own limit).
         episodic: learn a termination head (``None``: no for ``dmc:*`` tasks, yes otherwise).
@@ -94,6 +97,7 @@ class TDMPC2Config:
     seed: int = 0
     size: str = "default"
     steps: int = 100_000
+    action_repeat: int | None = None
     seed_steps: int | None = None
     max_episode_steps: int | None = None
     episodic: bool | None = None
@@ -132,6 +136,9 @@ class TDMPC2Config:
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        if self.action_repeat is not None and (not isinstance(self.action_repeat, int)
+                                               or isinstance(self.action_repeat, bool) or self.action_repeat < 1):
+            raise ValueError(f"action_repeat must be None or an int >= 1, got {self.action_repeat!r}")
         if not 0 <= self.policy_samples < self.samples:
             raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
         if not 0 < self.rho <= 1:
@@ -177,6 +184,15 @@ def tdmpc2_planner(config: TDMPC2Config, action_dim: int) -> MPPI:
                 noise_std=c.std_max, action_low=-1.0, action_high=1.0, action_dim=action_dim, elites=c.elites,
                 update_std=True, std_min=c.std_min, std_max=c.std_max, policy_samples=c.policy_samples,
                 execute=c.execute, seed=c.seed)
+
+
+def _make_env(name: str, action_repeat: int | None) -> Any:
+    """``recede.envs.make(name)``, with ``action_repeat`` passed on when set (``dmc:*`` tasks only)."""
+    if action_repeat is None:
+        return make_env(name)
+    if not name.startswith("dmc:"):
+        raise ValueError(f"action_repeat is a setting of the dmc:* tasks; {name!r} has none (leave it None)")
+    return make_env(name, action_repeat=action_repeat)
 
 
 def heuristic_discount(episode_length: int, *, denom: float = 5.0, low: float = 0.95, high: float = 0.995) -> float:
@@ -334,7 +350,7 @@ class TDMPC2:
             config = config.replace(env=env_name)
         self.config = c = config.replace(**overrides) if overrides else config
         if self.env is None:
-            self.env = make_env(env_name)
+            self.env = _make_env(env_name, c.action_repeat)
         self.device = torch.device(device)
         space = self.env.action_space
         if not (np.allclose(space.low, -1) and np.allclose(space.high, 1)):
@@ -343,6 +359,9 @@ class TDMPC2:
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.action_dim = int(np.prod(space.shape))
         self.action_repeat = int(getattr(self.env.unwrapped, "action_repeat", 1))
+        if c.action_repeat is not None and c.action_repeat != self.action_repeat:
+            raise ValueError(f"action_repeat={c.action_repeat} in the config, but the env given repeats "
+                             f"{self.action_repeat}; build the env with the same action repeat")
         self.episode_limit = int(c.max_episode_steps or getattr(self.env.unwrapped, "max_episode_steps", None)
                                  or getattr(getattr(self.env, "spec", None), "max_episode_steps", None) or 1000)
         self.discount = c.discount if c.discount is not None else heuristic_discount(self.episode_limit)
@@ -565,7 +584,7 @@ class TDMPC2:
         """Returns of ``episodes`` MPC episodes on a fresh copy of the env (seeds ``seed + i``); noise-free
         unless ``explore`` (then with the training's exploration noise)."""
         rets = []
-        env = make_env(self.config.env) if isinstance(self.config.env, str) else self.env
+        env = _make_env(self.config.env, self.config.action_repeat) if isinstance(self.config.env, str) else self.env
         for i in range(episodes):
             obs, _ = env.reset(seed=seed + i)
             self.reset(seed + i)

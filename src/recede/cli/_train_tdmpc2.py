@@ -21,7 +21,7 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
                size: str | None = None, device: str = "cpu", compile: bool = False, threads: int | None = None,
                eval_every: int | None = None, eval_episodes: int | None = None, seed_steps: int | None = None,
                samples: int | None = None, horizon: int | None = None, execute: str | None = None,
-               tau: float | None = None, tensorboard: bool = True) -> dict[str, Any]:
+               tau: float | None = None, action_repeat: int | None = None, tensorboard: bool = True) -> dict[str, Any]:
     import torch
 
     from recede.algos import TDMPC2, tdmpc2_preset
@@ -36,7 +36,7 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
     out = out or _default_out(env)
     overrides = {k: v for k, v in dict(size=size, eval_every=eval_every, eval_episodes=eval_episodes,
                                        seed_steps=seed_steps, samples=samples, horizon=horizon,
-                                       execute=execute, tau=tau).items()
+                                       execute=execute, tau=tau, action_repeat=action_repeat).items()
                  if v is not None}
     if steps is not None:
         overrides["steps"] = steps
@@ -112,15 +112,17 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
               help="Act with MPPI's weighted mean (the default) or with an elite drawn by its weight (TD-MPC2).")
 @click.option("--tau", type=click.FloatRange(min=0, max=1, min_open=True), default=None,
               help="EMA rate of the target Q heads (small preset 0.05, the paper's 0.01).")
+@click.option("--action-repeat", type=click.IntRange(min=1), default=None,
+              help="Physics steps per agent step of a dmc:* task (default 2, TD-MPC2's; TD-MPC's curves use 4).")
 @click.option("--no-tensorboard", is_flag=True)
 def tdmpc2(env_name: str, steps: int | None, out: str | None, resume: bool, seed: int, preset: str, size: str | None,
            device: str, compile_: bool, threads: int | None, eval_every: int | None, eval_episodes: int | None,
            seed_steps: int | None, samples: int | None, horizon: int | None, execute: str | None,
-           tau: float | None, no_tensorboard: bool) -> None:
+           tau: float | None, action_repeat: int | None, no_tensorboard: bool) -> None:
     """TD-MPC2: a decoder-free latent model planned with MPPI, policy-prior samples and a value bootstrap."""
     if resume and out is None:
         raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                compile=compile_, threads=threads, eval_every=eval_every, eval_episodes=eval_episodes,
                seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
-               tensorboard=not no_tensorboard)
+               action_repeat=action_repeat, tensorboard=not no_tensorboard)
