@@ -50,7 +50,8 @@ TASKS = {
 
 def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
         eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "mean",
-        save: str | None = None, tau: float | None = None, action_repeat: int | None = None) -> dict:
+        save: str | None = None, tau: float | None = None, action_repeat: int | None = None,
+        settings: dict | None = None) -> dict:
     from recede.algos import TDMPC2, tdmpc2_preset
 
     torch.set_num_threads(threads)
@@ -61,6 +62,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
     if seed_steps is not None:
         overrides["seed_steps"] = seed_steps
     overrides["action_repeat"] = spec["action_repeat"] if action_repeat is None else action_repeat
+    overrides.update(settings or {})
     agent = TDMPC2(spec["env"], config=tdmpc2_preset(spec["env"], preset, **overrides), device=device)
     start = time.perf_counter()
     deadline = None if time_limit_min is None else start + 60 * time_limit_min
@@ -93,7 +95,8 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
     return {
         "task": task, "env": spec["env"], "seed": seed, "preset": preset, "execute": execute, "steps_target": steps,
         "tau": agent.config.tau, "action_repeat": agent.action_repeat, "seed_steps_setting": agent.config.seed_steps,
-        "seed_steps": agent.seed_steps,
+        "seed_steps": agent.seed_steps, "settings": dict(sorted((settings or {}).items())),
+        "config": agent.config.to_dict(),
         "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
         "stopped_early": stopped_early, "final_return": final, "final_eval_returns": final_evals,
         "final_return_source": "eval" if evals else "mean of last 2 training episodes",
@@ -112,18 +115,29 @@ EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed E
 
 
 def result_path(task: str, execute: str, tau: float, seed: int, action_repeat: int = 2,
-                seed_steps: int | None = None) -> Path:
-    """``results/tdmpc2_TASK_ACTING_tauT[_arN][_seedK]_sS.json``; action repeat 2 and TD-MPC2's seed phase
-    (``seed_steps=None``) are left out of the name, as in the files that predate those options."""
+                seed_steps: int | None = None, settings: dict | None = None) -> Path:
+    """``results/tdmpc2_TASK_ACTING_tauT[_arN][_seedK][_NAMEVALUE...]_sS.json``; action repeat 2, TD-MPC2's
+    seed phase (``seed_steps=None``) and no other ``settings`` are left out of the name, as in the files that
+    predate those options."""
     repeat = "" if action_repeat == 2 else f"_ar{action_repeat}"
     phase = "" if seed_steps is None else f"_seed{seed_steps}"
-    return RESULTS / f"tdmpc2_{task}_{execute}_tau{tau:g}{repeat}{phase}_s{seed}.json"
+    other = "".join(f"_{k}{v:g}" if isinstance(v, float) else f"_{k}{v}" for k, v in sorted((settings or {}).items()))
+    return RESULTS / f"tdmpc2_{task}_{execute}_tau{tau:g}{repeat}{phase}{other}_s{seed}.json"
 
 
 def result_file(res: dict) -> Path:
     """Where the result ``res`` of :func:`run` is kept."""
     return result_path(res["task"], res["execute"], res["tau"], res["seed"], res["action_repeat"],
-                       res["seed_steps_setting"])
+                       res["seed_steps_setting"], res.get("settings"))
+
+
+def _result_of_agent(task: str, config: dict, action_repeat: int) -> Path:
+    """The result file of the run whose agent has ``config``: the one recording that config, else (files that
+    predate recording it) the one named by its seed, τ, acting, action repeat and seed phase."""
+    for path in sorted(RESULTS.glob(f"tdmpc2_{task}_*_s{config['seed']}.json")):
+        if json.loads(path.read_text()).get("config") == config:
+            return path
+    return result_path(task, config["execute"], config["tau"], config["seed"], action_repeat, config["seed_steps"])
 
 
 def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
@@ -142,7 +156,7 @@ def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
     task = next((t for t, spec in TASKS.items() if spec["env"] == c.env), None)
     if task is None:
         raise SystemExit(f"--rescore: {agent_dir} is an agent of {c.env!r}, not of a task here ({sorted(TASKS)})")
-    path = result_path(task, c.execute, c.tau, c.seed, agent.action_repeat, c.seed_steps)
+    path = _result_of_agent(task, c.to_dict(), agent.action_repeat)
     if not path.is_file():
         raise SystemExit(f"--rescore: no result file {path} for this agent ({c.env}, seed {c.seed}, τ {c.tau:g})")
     res = json.loads(path.read_text())
@@ -213,7 +227,8 @@ def report() -> None:
                 ax.plot(ref[0][keep], ref[1][keep], "--o", ms=4, label=f"{algo} (published points, mean of seeds)")
         # the preset as it is; runs at other settings are in the table only (they crowd the plot)
         current = [r for r in mine if r["tau"] == preset.tau and r["execute"] == preset.execute
-                   and r.get("action_repeat", 2) == spec["action_repeat"] and r.get("seed_steps_setting") is None]
+                   and r.get("action_repeat", 2) == spec["action_repeat"] and r.get("seed_steps_setting") is None
+                   and not r.get("settings")]
         for r in current:
             train = [x for x in r["rows"] if x["kind"] != "eval"]
             ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=2, lw=0.8, alpha=0.7,
@@ -233,6 +248,7 @@ def report() -> None:
         for r in mine:
             table.append(dict(task=task, seed=r["seed"], execute=r["execute"], tau=r["tau"],
                               action_repeat=r.get("action_repeat", 2), seed_steps=r.get("seed_steps_setting"),
+                              other=", ".join(f"{k}={v}" for k, v in r.get("settings", {}).items()) or "–",
                               env_steps=r["env_steps"],
                               final_return=r["final_return"], eval_episodes=len(r["final_eval_returns"]),
                               source=r["final_return_source"], target=spec["target"],
@@ -253,21 +269,21 @@ def report() -> None:
     def phase(n: int | None) -> str:
         return "TD-MPC2's" if n is None else f"{n} agent steps"
 
-    head = ["| task | action repeat | seed phase | τ | acts with | seeds | mean return | min | max | target "
-            "| TD-MPC published (mean of 5 seeds) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    head = ["| task | action repeat | seed phase | τ | acts with | other settings | seeds | mean return | min | max "
+            "| target | TD-MPC published (mean of 5 seeds) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for g in settings:
         head.append(f"| {g['task']} | {g['action_repeat']} | {phase(g['seed_steps'])} | {g['tau']:g} | {g['execute']} "
-                    f"| {', '.join(map(str, g['seeds']))} "
+                    f"| {g['other']} | {', '.join(map(str, g['seeds']))} "
                     f"| **{f(g['mean_return'])}** | {f(g['min_return'])} | {f(g['max_return'])} "
                     f"| {f(g['target'], 0)} | {f(g['tdmpc1_published'])} |")
-    lines = ["| task | action repeat | seed phase | τ | seed | acts with | env steps | return | (from) | eval episodes "
-             "| target | TD-MPC2 published | TD-MPC published | env steps/s | plan ms | update ms | wall min "
-             "| stopped early |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | action repeat | seed phase | τ | seed | acts with | other settings | env steps | return "
+             "| (from) | eval episodes | target | TD-MPC2 published | TD-MPC published | env steps/s | plan ms "
+             "| update ms | wall min | stopped early |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in sorted(table, key=_setting_order):
         lines.append(f"| {t['task']} | {t['action_repeat']} | {phase(t['seed_steps'])} | {t['tau']:g} | {t['seed']} "
-                     f"| {t['execute']} "
+                     f"| {t['execute']} | {t['other']} "
                      f"| {t['env_steps']} | {f(t['final_return'])} | {t['source']} | {t['eval_episodes']} | "
                      f"{f(t['target'], 0)} | {f(t['tdmpc2_published'])} | {f(t['tdmpc1_published'])} | "
                      f"{f(t['env_steps_per_s'], 2)} | {f(t['plan_ms'], 0)} | {f(t['update_ms'], 0)} | "
@@ -286,7 +302,7 @@ def report() -> None:
 
 
 def _setting_order(t: dict) -> tuple:
-    return (t["task"], -t["action_repeat"], t["seed_steps"] or 0, -t["tau"], t["execute"], t["seed"])
+    return (t["task"], -t["action_repeat"], t["seed_steps"] or 0, -t["tau"], t["execute"], t["other"], t["seed"])
 
 
 def _by_setting(table: list[dict]) -> list[dict]:
@@ -294,15 +310,30 @@ def _by_setting(table: list[dict]) -> list[dict]:
     of their returns."""
     groups: dict[tuple, list[dict]] = {}
     for t in sorted(table, key=_setting_order):
-        groups.setdefault((t["task"], t["action_repeat"], t["seed_steps"], t["tau"], t["execute"]), []).append(t)
+        groups.setdefault((t["task"], t["action_repeat"], t["seed_steps"], t["tau"], t["execute"], t["other"]),
+                          []).append(t)
     out = []
-    for (task, repeat, seed_steps, tau, execute), runs in groups.items():
+    for (task, repeat, seed_steps, tau, execute, other), runs in groups.items():
         rets = [r["final_return"] for r in runs]
-        out.append(dict(task=task, action_repeat=repeat, seed_steps=seed_steps, tau=tau, execute=execute,
+        out.append(dict(task=task, action_repeat=repeat, seed_steps=seed_steps, tau=tau, execute=execute, other=other,
                         seeds=sorted(r["seed"] for r in runs),
                         mean_return=float(np.mean(rets)), min_return=float(np.min(rets)),
                         max_return=float(np.max(rets)), target=runs[0]["target"],
                         tdmpc1_published=runs[0]["tdmpc1_published"]))
+    return out
+
+
+def _parse_settings(parser: argparse.ArgumentParser, pairs: list[str]) -> dict:
+    """``["lr=1e-3", "explore=false"]`` -> ``{"lr": 0.001, "explore": False}`` (values read as JSON, else text)."""
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            parser.error(f"--set expects NAME=VALUE, got {pair!r}")
+        try:
+            out[name] = json.loads(value)
+        except json.JSONDecodeError:
+            out[name] = value
     return out
 
 
@@ -326,6 +357,8 @@ def main() -> None:
     p.add_argument("--action-repeat", type=int, default=None,
                    help="physics steps per agent step (default: the task's, see TASKS)")
     p.add_argument("--tau", type=float, default=None, help="EMA rate of the target Q heads (default: the preset's)")
+    p.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
+                   help="any other TDMPC2Config setting (e.g. --set lr=1e-3); kept in the result and its file name")
     p.add_argument("--rescore", metavar="DIR", default=None,
                    help="evaluate a finished run's agent saved in DIR up to --final-eval episodes in all")
     p.add_argument("--report", action="store_true")
@@ -340,7 +373,7 @@ def main() -> None:
     if a.task is None:
         p.error("--task is required (or --report, --rescore)")
     res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
-              a.final_eval, a.execute, a.save, a.tau, a.action_repeat)
+              a.final_eval, a.execute, a.save, a.tau, a.action_repeat, _parse_settings(p, a.set))
     atomic_write_json(result_file(res), res)
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
 
