@@ -72,4 +72,4 @@ def test_report_keeps_action_repeats_apart(bench, tmp_path, monkeypatch):
     settings = json.loads((bench.RESULTS / "tdmpc2.json").read_text())["settings"]
     assert [(g["task"], g["action_repeat"], g["mean_return"]) for g in settings] == [
         ("reacher", 4, four["final_return"]), ("reacher", 2, two["final_return"])]
-    assert "| reacher | 4 | 60 agent steps | 0.01 | mean | 3 |" in (bench.RESULTS / "tdmpc2.md").read_text()
+    assert "| reacher | 4 | 60 agent steps | 0.01 | mean | – | 3 |" in (bench.RESULTS / "tdmpc2.md").read_text()
