@@ -7,10 +7,16 @@
     python benchmarks/tdmpc2.py --rescore /tmp/agent --final-eval 10  # more evaluation episodes of a saved run
     python benchmarks/tdmpc2.py --report                           # merge -> results/tdmpc2.{json,md,png}
 
-Tasks and targets (issue 5), environment steps = agent steps x action repeat 2 (TD-MPC's convention):
+Tasks and targets (issue 5); environment steps = agent steps x action repeat, as TD-MPC's curves count them:
 
-- ``balance``: ``dmc:cartpole-balance``, return >= 900 at 20k steps (TD-MPC2 at 100k: 998).
+- ``balance``: ``dmc:cartpole-balance``, return >= 900 at 20k steps (TD-MPC2 at 100k: 998). Action repeat 2
+  (TD-MPC2's), the ``small`` preset as it is.
 - ``reacher``: ``dmc:reacher-easy``, return >= 500 at 20k steps (TD-MPC at 20k: 536; TD-MPC2 at 100k: 937).
+  Action repeat 4 and learning rate 1e-3: TD-MPC's settings for the 20k figure the target comes from (TD-MPC2
+  repeats 2 and learns at 3e-4). ``--action-repeat 2 --set lr=3e-4`` runs it as the balance task does.
+
+``--set NAME=VALUE`` changes any other ``TDMPC2Config`` setting; each setting lands in the result's file name,
+and ``--report`` groups the runs by setting.
 
 The published curves come from /work/shared/reference-results/tdmpc2/ (the TD-MPC2 repository's results
 folder, and TD-MPC's own curves as ``tdmpc1_*``). The "return at N steps" of a run is its last
@@ -43,8 +49,10 @@ RESULTS = HERE / "results"
 REFERENCE = Path(os.environ.get("RECEDE_REFERENCE", "/work/shared/reference-results/tdmpc2"))
 
 TASKS = {
-    "balance": dict(env="dmc:cartpole-balance", ref="cartpole-balance", target=900.0, action_repeat=2),
-    "reacher": dict(env="dmc:reacher-easy", ref="reacher-easy", target=500.0, action_repeat=4),
+    "balance": dict(env="dmc:cartpole-balance", ref="cartpole-balance", target=900.0, action_repeat=2, settings={}),
+    # TD-MPC's own settings for the figure the target comes from: action repeat 4 and learning rate 1e-3
+    "reacher": dict(env="dmc:reacher-easy", ref="reacher-easy", target=500.0, action_repeat=4,
+                    settings=dict(lr=1e-3)),
 }
 
 
@@ -62,7 +70,10 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
     if seed_steps is not None:
         overrides["seed_steps"] = seed_steps
     overrides["action_repeat"] = spec["action_repeat"] if action_repeat is None else action_repeat
-    overrides.update(settings or {})
+    base = tdmpc2_preset(spec["env"], preset).to_dict()
+    # the settings that differ from the preset (one set equal to the preset's is no other setting)
+    settings = {k: v for k, v in {**spec["settings"], **(settings or {})}.items() if k not in base or v != base[k]}
+    overrides.update(settings)
     agent = TDMPC2(spec["env"], config=tdmpc2_preset(spec["env"], preset, **overrides), device=device)
     start = time.perf_counter()
     deadline = None if time_limit_min is None else start + 60 * time_limit_min
@@ -95,7 +106,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
     return {
         "task": task, "env": spec["env"], "seed": seed, "preset": preset, "execute": execute, "steps_target": steps,
         "tau": agent.config.tau, "action_repeat": agent.action_repeat, "seed_steps_setting": agent.config.seed_steps,
-        "seed_steps": agent.seed_steps, "settings": dict(sorted((settings or {}).items())),
+        "seed_steps": agent.seed_steps, "settings": dict(sorted(settings.items())),
         "config": agent.config.to_dict(),
         "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
         "stopped_early": stopped_early, "final_return": final, "final_eval_returns": final_evals,
@@ -228,7 +239,7 @@ def report() -> None:
         # the preset as it is; runs at other settings are in the table only (they crowd the plot)
         current = [r for r in mine if r["tau"] == preset.tau and r["execute"] == preset.execute
                    and r.get("action_repeat", 2) == spec["action_repeat"] and r.get("seed_steps_setting") is None
-                   and not r.get("settings")]
+                   and r.get("settings", {}) == spec["settings"]]
         for r in current:
             train = [x for x in r["rows"] if x["kind"] != "eval"]
             ax.plot([x["env_steps"] for x in train], [x["ret"] for x in train], "-o", ms=2, lw=0.8, alpha=0.7,
@@ -241,7 +252,8 @@ def report() -> None:
                     "rD", ms=9, label=f"recede small, mean of {len(current)} seeds' evaluations")
         ax.axhline(spec["target"], color="grey", lw=0.8, label=f"target {spec['target']:.0f} at 20k")
         ax.set_xlim(0, 105_000)
-        ax.set_title(spec["env"])
+        extra = "".join(f", {k}={v:g}" for k, v in spec["settings"].items())
+        ax.set_title(f"{spec['env']} (action repeat {spec['action_repeat']}{extra})")
         ax.set_xlabel(f"environment steps (recede: action repeat {spec['action_repeat']})")
         ax.set_ylabel("episode return")
         ax.legend(fontsize=7)

@@ -23,10 +23,11 @@ def bench(tmp_path, monkeypatch):
     return mod
 
 
-def _debug_run(bench, tmp_path, final_eval: int, action_repeat: int | None = None) -> tuple[dict, Path, Path]:
+def _debug_run(bench, tmp_path, final_eval: int, action_repeat: int | None = None,
+               settings: dict | None = None) -> tuple[dict, Path, Path]:
     agent_dir = tmp_path / f"agent{action_repeat}"
     res = bench.run("reacher", 3, 240, 1, None, None, 0, "debug", "cpu", final_eval=final_eval, save=str(agent_dir),
-                    action_repeat=action_repeat)
+                    action_repeat=action_repeat, settings=settings)
     path = bench.result_file(res)
     bench.atomic_write_json(path, res)
     return res, path, agent_dir
@@ -34,8 +35,9 @@ def _debug_run(bench, tmp_path, final_eval: int, action_repeat: int | None = Non
 
 def test_rescore_continues_the_runs_evaluation_seeds(bench, tmp_path):
     res, path, agent_dir = _debug_run(bench, tmp_path, final_eval=1)
-    assert res["action_repeat"] == bench.TASKS["reacher"]["action_repeat"] == 4  # the task's, as TD-MPC's curves
-    assert path.name == "tdmpc2_reacher_mean_tau0.01_ar4_seed60_s3.json" and len(res["final_eval_returns"]) == 1
+    # the task's settings: TD-MPC's action repeat and learning rate
+    assert res["action_repeat"] == 4 and res["settings"] == {"lr": 1e-3} == {"lr": res["config"]["lr"]}
+    assert path.name == "tdmpc2_reacher_mean_tau0.01_ar4_seed60_lr0.001_s3.json" and len(res["final_eval_returns"]) == 1
     out = bench.rescore(str(agent_dir), 3, 1)
     assert out["final_eval_returns"][0] == res["final_eval_returns"][0]
     assert len(out["final_eval_returns"]) == 3 and out["rescored"]["episodes_before"] == 1
@@ -63,8 +65,10 @@ def test_rescore_refuses_an_agent_that_is_not_the_runs_final_one(bench, tmp_path
 def test_report_keeps_action_repeats_apart(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "REFERENCE", tmp_path / "no-reference")  # published curves are optional
     four, _, _ = _debug_run(bench, tmp_path, final_eval=1)
-    two, path, _ = _debug_run(bench, tmp_path, final_eval=1, action_repeat=2)
-    assert path.name == "tdmpc2_reacher_mean_tau0.01_seed60_s3.json"  # action repeat 2 is left out of the name
+    # the balance task's way: action repeat 2 and the preset's learning rate, which is then no other setting
+    two, path, _ = _debug_run(bench, tmp_path, final_eval=1, action_repeat=2, settings={"lr": 3e-4})
+    assert two["settings"] == {} and two["config"]["lr"] == 3e-4
+    assert path.name == "tdmpc2_reacher_mean_tau0.01_seed60_s3.json"
     assert bench.result_path("reacher", "mean", 0.05, 0) == bench.RESULTS / "tdmpc2_reacher_mean_tau0.05_s0.json"
     assert (four["env_steps"], four["agent_steps"]) == (240, 60)
     assert (two["env_steps"], two["agent_steps"]) == (240, 120)
@@ -72,4 +76,14 @@ def test_report_keeps_action_repeats_apart(bench, tmp_path, monkeypatch):
     settings = json.loads((bench.RESULTS / "tdmpc2.json").read_text())["settings"]
     assert [(g["task"], g["action_repeat"], g["mean_return"]) for g in settings] == [
         ("reacher", 4, four["final_return"]), ("reacher", 2, two["final_return"])]
-    assert "| reacher | 4 | 60 agent steps | 0.01 | mean | – | 3 |" in (bench.RESULTS / "tdmpc2.md").read_text()
+    assert "| reacher | 4 | 60 agent steps | 0.01 | mean | lr=0.001 | 3 |" in (bench.RESULTS / "tdmpc2.md").read_text()
+
+
+def test_set_reads_values_as_json_and_names_a_bad_pair(bench):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    assert bench._parse_settings(parser, ["lr=1e-3", "explore=false", "execute=sample"]) == {
+        "lr": 1e-3, "explore": False, "execute": "sample"}
+    with pytest.raises(SystemExit):
+        bench._parse_settings(parser, ["lr"])
