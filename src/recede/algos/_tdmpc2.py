@@ -68,7 +68,8 @@ class TDMPC2Config:
         episodic: learn a termination head (``None``: no for ``dmc:*`` tasks, yes otherwise).
         batch_size: sequences per update.
         horizon: ``H``, both the unrolled training horizon and the planning horizon.
-        lr: Adam learning rate (the encoder's is ``lr * enc_lr_scale``).
+        lr: Adam learning rate (the encoder's is ``lr * enc_lr_scale``). TD-MPC2's 3e-4; TD-MPC's 1e-3 did
+            better on dm_control reacher-easy at 20k env steps (benchmarks/README §6), the only task measured at it.
         enc_lr_scale: scale of the encoder's learning rate.
         grad_clip_norm: max gradient norm of the model and of the policy update.
         rho: ``ρ``, the per-step weight ``ρ^t`` of the losses over the unrolled horizon.
