@@ -324,3 +324,21 @@ def test_action_repeat_errors_name_the_setting():
 
     with pytest.raises(ValueError, match="action_repeat=4 in the config, but the env given repeats 2"):
         TDMPC2(make("dmc:reacher-easy"), config=tdmpc2_preset("dmc:reacher-easy", "debug", action_repeat=4))
+
+
+def test_cli_train_tdmpc2_action_repeat(tmp_path):
+    pytest.importorskip("dm_control")
+    import json
+
+    from click.testing import CliRunner
+
+    from recede.cli import cli
+
+    run = tmp_path / "run"
+    res = CliRunner().invoke(cli, ["train", "tdmpc2", "--env", "dmc:reacher-easy", "--preset", "debug", "--steps", "40",
+                                   "--seed-steps", "5", "--action-repeat", "4", "--out", str(run), "--no-tensorboard"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((run / "config.json").read_text())["tdmpc2"]["action_repeat"] == 4
+    bad = CliRunner().invoke(cli, ["train", "tdmpc2", "--env", "cartpole-balance", "--preset", "debug", "--steps", "40",
+                                   "--action-repeat", "4", "--out", str(tmp_path / "bad"), "--no-tensorboard"])
+    assert bad.exit_code == 2 and "action_repeat is a setting of the dmc" in bad.output
