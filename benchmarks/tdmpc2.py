@@ -306,7 +306,10 @@ def report() -> None:
         "published curve has no point within 2.5k steps (TD-MPC2's curves are sampled every 100k; TD-MPC's "
         "every 20k). Published: TD-MPC at 20k reacher-easy 536; TD-MPC2 at 100k reacher-easy 937, "
         "cartpole-balance 998. Acts with: `sample` = one elite drawn by its MPPI weight (TD-MPC2), `mean` = "
-        "the weighted mean. τ: EMA rate of the target Q heads (TD-MPC2's 0.01; the small preset's 0.05).\n\n"
+        "the weighted mean. τ: EMA rate of the target Q heads (TD-MPC2's 0.01; the small preset's 0.05). Action "
+        "repeat: physics steps per agent step (env steps = agent steps × it). Seed phase: agent steps of random "
+        "actions before the first update (TD-MPC2's: max(1000, 5 episodes)). Other settings: those that differ "
+        "from the small preset (–: none).\n\n"
         "Each setting over its seeds (the published figures are means over seeds, each seed's the mean of 10 "
         "evaluation episodes):\n\n" + "\n".join(head) + "\n\nEach run:\n\n"
         + "\n".join(lines) + "\n\n![curves](tdmpc2.png)\n")
