@@ -356,7 +356,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=sorted(TASKS))
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=20_000, help="environment steps (agent steps x 2)")
+    p.add_argument("--steps", type=int, default=20_000, help="environment steps (agent steps x action repeat)")
     p.add_argument("--seed-steps", type=int, default=None, help="random agent steps first (default: TD-MPC2's)")
     p.add_argument("--eval-every", type=int, default=0, help="noise-free evaluation every N env steps (0: never)")
     p.add_argument("--final-eval", type=int, default=10,
