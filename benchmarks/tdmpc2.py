@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from recede._io import atomic_write_json, load_checkpoint
+from recede._settings import parse_settings
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -339,17 +340,11 @@ def _by_setting(table: list[dict]) -> list[dict]:
 
 
 def _parse_settings(parser: argparse.ArgumentParser, pairs: list[str]) -> dict:
-    """``["lr=1e-3", "explore=false"]`` -> ``{"lr": 0.001, "explore": False}`` (values read as JSON, else text)."""
-    out = {}
-    for pair in pairs:
-        name, sep, value = pair.partition("=")
-        if not sep or not name:
-            parser.error(f"--set expects NAME=VALUE, got {pair!r}")
-        try:
-            out[name] = json.loads(value)
-        except json.JSONDecodeError:
-            out[name] = value
-    return out
+    """``--set`` pairs as settings (:func:`recede._settings.parse_settings`); a malformed pair is a usage error."""
+    try:
+        return parse_settings(pairs)
+    except ValueError as e:
+        parser.error(str(e))
 
 
 def main() -> None:

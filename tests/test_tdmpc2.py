@@ -342,3 +342,60 @@ def test_cli_train_tdmpc2_action_repeat(tmp_path):
     bad = CliRunner().invoke(cli, ["train", "tdmpc2", "--env", "cartpole-balance", "--preset", "debug", "--steps", "40",
                                    "--action-repeat", "4", "--out", str(tmp_path / "bad"), "--no-tensorboard"])
     assert bad.exit_code == 2 and "action_repeat is a setting of the dmc" in bad.output
+
+
+def test_std_floor_falls_linearly_and_a_loaded_agent_continues_it(tmp_path):
+    agent = _debug_agent(std_min_start=0.5, std_min=0.1, std_min_decay_steps=80)
+    assert agent.std_floor() == 0.5
+    agent.learn(40)
+    assert agent.std_floor() == pytest.approx(0.5 - 0.4 * agent.env_steps / 80)
+    obs, _ = agent.env.reset(seed=0)
+    agent.act(obs)
+    assert agent.planner.std_min == agent.std_floor()  # planning (and so the exploration noise) uses the floor
+    agent.save(tmp_path / "agent")
+    assert TDMPC2.load(tmp_path / "agent").std_floor() == agent.std_floor()  # no replay data, same progress
+    agent.learn(100)
+    assert agent.std_floor() == 0.1  # past the decay: std_min
+    assert _debug_agent().std_floor() == 0.05  # no schedule: TD-MPC2's constant floor
+
+
+def test_std_floor_shapes_the_refit_std_of_a_plan():
+    agent = _debug_agent(std_min_start=0.9, std_min_decay_steps=10_000)
+    agent.learn(60)
+    obs, _ = agent.env.reset(seed=0)
+    agent.mpc.plan(np.asarray(obs, dtype=np.float32))
+    agent.act(obs)
+    assert float(agent.mpc.plan(np.asarray(obs, dtype=np.float32)).plan.state.std.min()) >= agent.std_floor() - 1e-6
+
+
+def test_config_checks_types_and_the_std_floor():
+    assert TDMPC2Config(env="x", lr=1).lr == 1.0 and isinstance(TDMPC2Config(env="x", lr=1).lr, float)
+    for bad, match in [(dict(lr="fast"), "lr must be a float"), (dict(steps=1.5), "steps must be an int"),
+                       (dict(explore=1), "explore must be a bool"), (dict(seed_steps=True), "seed_steps must be None"),
+                       (dict(std_min_start=3.0), "std_min_start must be None or in"),
+                       (dict(std_min_start=0.01), "std_min_start must be None or in"),
+                       (dict(std_min=0.0), "need 0 < std_min"), (dict(std_min_decay_steps=0), "std_min_decay_steps")]:
+        with pytest.raises(ValueError, match=match):
+            TDMPC2Config(env="x", **bad)
+
+
+def test_cli_train_tdmpc2_set_reaches_the_config_and_names_its_errors(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from recede.cli import cli
+
+    base = ["train", "tdmpc2", "--env", "cartpole-balance", "--preset", "debug", "--steps", "40", "--seed-steps", "20",
+            "--no-tensorboard"]
+    run = tmp_path / "run"
+    res = CliRunner().invoke(cli, [*base, "--out", str(run), "--set", "lr=1e-3", "--set", "std_min_start=0.5"])
+    assert res.exit_code == 0, res.output
+    config = json.loads((run / "config.json").read_text())["tdmpc2"]
+    assert (config["lr"], config["std_min_start"]) == (1e-3, 0.5)
+    for args, message in [(["--set", "lr"], "--set expects NAME=VALUE"),
+                          (["--set", "lrr=1e-3"], "unknown TD-MPC2 settings"),
+                          (["--set", "lr=fast"], "lr must be a float"),
+                          (["--set", "seed=3"], "use --seed"), (["--set", "action_repeat=4"], "use --action-repeat")]:
+        bad = CliRunner().invoke(cli, [*base, "--out", str(tmp_path / "bad"), *args])
+        assert bad.exit_code == 2 and message in bad.output, (args, bad.output)

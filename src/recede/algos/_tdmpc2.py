@@ -83,6 +83,11 @@ class TDMPC2Config:
         samples, policy_samples, elites, iterations: MPPI's budget (TD-MPC2: 512, 24, 64, 6).
         temperature: MPPI's ``λ`` (weights ``∝ exp(R/λ)``): TD-MPC2's 0.5 multiplier is 2.0 here.
         std_min, std_max: clamp of MPPI's refit std; a fresh step starts at ``std_max``.
+        std_min_start: ``None`` keeps the floor at ``std_min`` (TD-MPC2). Otherwise the floor starts here and falls
+            linearly to ``std_min`` over ``std_min_decay_steps`` env steps, in planning, in the exploration
+            noise (the refit std) and in evaluation alike: TD-MPC's schedule is 0.5 → 0.05 over 25k agent
+            steps (100k env steps at its action repeat 4).
+        std_min_decay_steps: env steps over which the floor falls from ``std_min_start`` to ``std_min``.
         execute: ``"mean"`` acts with MPPI's weighted mean; ``"sample"`` with one elite drawn by its weight
             (TD-MPC2, also when evaluating). The mean is the default, with which the ``small`` preset's results
             were measured; neither is clearly better (benchmarks/README §6, τ = 0.01: cartpole-balance 846 / 817
@@ -122,6 +127,8 @@ class TDMPC2Config:
     temperature: float = 2.0
     std_min: float = 0.05
     std_max: float = 2.0
+    std_min_start: float | None = None
+    std_min_decay_steps: int = 100_000
     execute: str = "mean"
     explore: bool = True
     eval_every: int = 0
@@ -130,10 +137,11 @@ class TDMPC2Config:
     checkpoint_every: int = 1
 
     def __post_init__(self) -> None:
+        self._check_types()
         if self.size not in TDMPC2_SIZES:
             raise ValueError(f"size must be one of {', '.join(TDMPC2_SIZES)}, got {self.size!r}")
         for name in ("steps", "batch_size", "horizon", "samples", "elites", "iterations", "checkpoint_every",
-                     "eval_episodes"):
+                     "eval_episodes", "std_min_decay_steps"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {v!r}")
@@ -146,8 +154,29 @@ class TDMPC2Config:
             raise ValueError(f"rho must be in (0, 1], got {self.rho}")
         if not 0 < self.tau <= 1:
             raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not 0 < self.std_min <= self.std_max:
+            raise ValueError(f"need 0 < std_min <= std_max, got std_min={self.std_min}, std_max={self.std_max}")
+        if self.std_min_start is not None and not self.std_min <= self.std_min_start <= self.std_max:
+            raise ValueError(f"std_min_start must be None or in [std_min={self.std_min}, std_max={self.std_max}], "
+                             f"got {self.std_min_start}")
         if self.execute not in ("sample", "mean"):
             raise ValueError(f"execute must be 'sample' or 'mean', got {self.execute!r}")
+
+    def _check_types(self) -> None:
+        """Each setting has its annotated type (``int`` also for a ``float``, stored as float)."""
+        kinds = {"int": int, "float": float, "bool": bool, "str": str}
+        for f in dataclasses.fields(self):
+            kind, _, optional = str(f.type).partition(" | ")
+            v = getattr(self, f.name)
+            if v is None and optional == "None":
+                continue
+            ok = isinstance(v, kinds[kind]) and not (kind != "bool" and isinstance(v, bool))
+            if kind == "float" and isinstance(v, int) and not isinstance(v, bool):
+                object.__setattr__(self, f.name, float(v))
+                ok = True
+            if not ok:
+                raise ValueError(f"{f.name} must be {'None or ' if optional else ''}{'an' if kind == 'int' else 'a'} "
+                                 f"{kind}, got {v!r}")
 
     def replace(self, **changes: Any) -> TDMPC2Config:
         unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
@@ -381,6 +410,7 @@ class TDMPC2:
         self.pi_optim = torch.optim.Adam(self.model.policy_parameters(), lr=c.lr, eps=1e-5)
         self.scale = RunningScale(c.tau, device=self.device)
         self.updates = 0
+        self._env_steps_at_load = 0  # a loaded agent holds no replay data: its schedules continue from here
         self._gen = torch.Generator(device=self.device)
         self._gen.manual_seed(c.seed + 17)
         self._noise = torch.Generator(device=self.device)
@@ -407,9 +437,18 @@ class TDMPC2:
         self.planner.reseed(seed)
         self._noise.manual_seed(seed + 1)
 
+    def std_floor(self) -> float:
+        """MPPI's std floor at this point of training: ``std_min``, or its schedule from ``std_min_start``."""
+        c = self.config
+        if c.std_min_start is None:
+            return c.std_min
+        done = min(1.0, max(self.env_steps, self._env_steps_at_load) / c.std_min_decay_steps)
+        return (1.0 - done) * c.std_min_start + done * c.std_min
+
     @torch.no_grad()
     def act(self, obs: Any, *, explore: bool = False) -> np.ndarray:
         """The MPC action ``[A]`` for one observation (``explore``: plus the planner's std times noise)."""
+        self.planner.std_min = self.std_floor()
         result = self.mpc.plan(np.asarray(obs, dtype=np.float32))
         action = result.action[0]
         if explore:
@@ -623,6 +662,7 @@ class TDMPC2:
     def _load_tensors(self, tensors: dict[str, torch.Tensor], state: dict[str, Any], with_optim: bool) -> None:
         self.model.load_state_dict({k[6:]: v.to(self.device) for k, v in tensors.items() if k.startswith("model.")})
         self.updates = int(state.get("updates", 0))
+        self._env_steps_at_load = int(state.get("env_steps", 0))
         self.scale.value.fill_(float(state.get("q_scale", 1.0)))
         if with_optim and "optim" in state:
             _restore_optimizer("optim", self.optim, tensors, state["optim"])

@@ -8,6 +8,7 @@ from typing import Any
 
 import click
 
+from recede._settings import parse_settings
 from recede.cli._common import emit_json, progress, set_threads
 
 __all__ = ["tdmpc2", "run_tdmpc2"]
@@ -21,7 +22,8 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
                size: str | None = None, device: str = "cpu", compile: bool = False, threads: int | None = None,
                eval_every: int | None = None, eval_episodes: int | None = None, seed_steps: int | None = None,
                samples: int | None = None, horizon: int | None = None, execute: str | None = None,
-               tau: float | None = None, action_repeat: int | None = None, tensorboard: bool = True) -> dict[str, Any]:
+               tau: float | None = None, action_repeat: int | None = None, settings: dict[str, Any] | None = None,
+               tensorboard: bool = True) -> dict[str, Any]:
     import torch
 
     from recede.algos import TDMPC2, tdmpc2_preset
@@ -34,10 +36,12 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise click.UsageError(f"--device {device}: CUDA is not available on this machine; use --device cpu")
     out = out or _default_out(env)
-    overrides = {k: v for k, v in dict(size=size, eval_every=eval_every, eval_episodes=eval_episodes,
-                                       seed_steps=seed_steps, samples=samples, horizon=horizon,
-                                       execute=execute, tau=tau, action_repeat=action_repeat).items()
-                 if v is not None}
+    named = dict(size=size, eval_every=eval_every, eval_episodes=eval_episodes, seed_steps=seed_steps,
+                 samples=samples, horizon=horizon, execute=execute, tau=tau, action_repeat=action_repeat)
+    for name in settings or {}:
+        if name in {*named, "env", "seed", "steps", "compile"}:
+            raise click.UsageError(f"--set {name}=...: {name} has its own option, use --{name.replace('_', '-')}")
+    overrides = {**(settings or {}), **{k: v for k, v in named.items() if v is not None}}
     if steps is not None:
         overrides["steps"] = steps
     if compile:
@@ -114,15 +118,22 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
               help="EMA rate of the target Q heads (small preset 0.05, the paper's 0.01).")
 @click.option("--action-repeat", type=click.IntRange(min=1), default=None,
               help="Physics steps per agent step of a dmc:* task (default 2, TD-MPC2's; TD-MPC's curves use 4).")
+@click.option("--set", "set_", metavar="NAME=VALUE", multiple=True,
+              help="Any other TDMPC2Config setting, repeatable: --set lr=1e-3 --set std_min_start=0.5 "
+                   "(values read as JSON, else text).")
 @click.option("--no-tensorboard", is_flag=True)
 def tdmpc2(env_name: str, steps: int | None, out: str | None, resume: bool, seed: int, preset: str, size: str | None,
            device: str, compile_: bool, threads: int | None, eval_every: int | None, eval_episodes: int | None,
            seed_steps: int | None, samples: int | None, horizon: int | None, execute: str | None,
-           tau: float | None, action_repeat: int | None, no_tensorboard: bool) -> None:
+           tau: float | None, action_repeat: int | None, set_: tuple[str, ...], no_tensorboard: bool) -> None:
     """TD-MPC2: a decoder-free latent model planned with MPPI, policy-prior samples and a value bootstrap."""
     if resume and out is None:
         raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
+    try:
+        settings = parse_settings(set_)
+    except ValueError as e:
+        raise click.BadParameter(str(e), param_hint="--set") from None
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                compile=compile_, threads=threads, eval_every=eval_every, eval_episodes=eval_episodes,
                seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
-               action_repeat=action_repeat, tensorboard=not no_tensorboard)
+               action_repeat=action_repeat, settings=settings, tensorboard=not no_tensorboard)
