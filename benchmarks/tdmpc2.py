@@ -12,8 +12,10 @@ Tasks and targets (issue 5); environment steps = agent steps x action repeat, as
 - ``balance``: ``dmc:cartpole-balance``, return >= 900 at 20k steps (TD-MPC2 at 100k: 998). Action repeat 2
   (TD-MPC2's), the ``small`` preset as it is.
 - ``reacher``: ``dmc:reacher-easy``, return >= 500 at 20k steps (TD-MPC at 20k: 536; TD-MPC2 at 100k: 937).
-  Action repeat 4 and learning rate 1e-3: TD-MPC's settings for the 20k figure the target comes from (TD-MPC2
-  repeats 2 and learns at 3e-4). ``--action-repeat 2 --set lr=3e-4`` runs it as the balance task does.
+  TD-MPC's settings for the 20k figure the target comes from: action repeat 4, learning rate 1e-3 and its
+  exploration schedule, MPPI's std floor falling from 0.5 to 0.05 over 100k env steps (TD-MPC2 repeats 2,
+  learns at 3e-4 and keeps the floor at 0.05). ``--action-repeat 2 --set lr=3e-4 --set std_min_start=null``
+  runs it as the balance task does.
 
 ``--set NAME=VALUE`` changes any other ``TDMPC2Config`` setting; each setting lands in the result's file name,
 and ``--report`` groups the runs by setting.
@@ -51,9 +53,10 @@ REFERENCE = Path(os.environ.get("RECEDE_REFERENCE", "/work/shared/reference-resu
 
 TASKS = {
     "balance": dict(env="dmc:cartpole-balance", ref="cartpole-balance", target=900.0, action_repeat=2, settings={}),
-    # TD-MPC's own settings for the figure the target comes from: action repeat 4 and learning rate 1e-3
+    # TD-MPC's own settings for the figure the target comes from: action repeat 4, learning rate 1e-3 and its
+    # exploration schedule (MPPI's std floor 0.5 -> 0.05 over 100k env steps)
     "reacher": dict(env="dmc:reacher-easy", ref="reacher-easy", target=500.0, action_repeat=4,
-                    settings=dict(lr=1e-3)),
+                    settings=dict(lr=1e-3, std_min_start=0.5)),
 }
 
 

@@ -35,9 +35,11 @@ def _debug_run(bench, tmp_path, final_eval: int, action_repeat: int | None = Non
 
 def test_rescore_continues_the_runs_evaluation_seeds(bench, tmp_path):
     res, path, agent_dir = _debug_run(bench, tmp_path, final_eval=1)
-    # the task's settings: TD-MPC's action repeat and learning rate
-    assert res["action_repeat"] == 4 and res["settings"] == {"lr": 1e-3} == {"lr": res["config"]["lr"]}
-    assert path.name == "tdmpc2_reacher_mean_tau0.01_ar4_seed60_lr0.001_s3.json" and len(res["final_eval_returns"]) == 1
+    # the task's settings: TD-MPC's action repeat, learning rate and std-floor schedule
+    assert res["action_repeat"] == 4 and res["settings"] == {"lr": 1e-3, "std_min_start": 0.5}
+    assert (res["config"]["lr"], res["config"]["std_min_start"]) == (1e-3, 0.5)
+    assert path.name == "tdmpc2_reacher_mean_tau0.01_ar4_seed60_lr0.001_std_min_start0.5_s3.json"
+    assert len(res["final_eval_returns"]) == 1
     out = bench.rescore(str(agent_dir), 3, 1)
     assert out["final_eval_returns"][0] == res["final_eval_returns"][0]
     assert len(out["final_eval_returns"]) == 3 and out["rescored"]["episodes_before"] == 1
@@ -65,8 +67,9 @@ def test_rescore_refuses_an_agent_that_is_not_the_runs_final_one(bench, tmp_path
 def test_report_keeps_action_repeats_apart(bench, tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "REFERENCE", tmp_path / "no-reference")  # published curves are optional
     four, _, _ = _debug_run(bench, tmp_path, final_eval=1)
-    # the balance task's way: action repeat 2 and the preset's learning rate, which is then no other setting
-    two, path, _ = _debug_run(bench, tmp_path, final_eval=1, action_repeat=2, settings={"lr": 3e-4})
+    # the balance task's way: action repeat 2 and the preset's settings, which are then no other settings
+    two, path, _ = _debug_run(bench, tmp_path, final_eval=1, action_repeat=2,
+                              settings={"lr": 3e-4, "std_min_start": None})
     assert two["settings"] == {} and two["config"]["lr"] == 3e-4
     assert path.name == "tdmpc2_reacher_mean_tau0.01_seed60_s3.json"
     assert bench.result_path("reacher", "mean", 0.05, 0) == bench.RESULTS / "tdmpc2_reacher_mean_tau0.05_s0.json"
@@ -76,7 +79,8 @@ def test_report_keeps_action_repeats_apart(bench, tmp_path, monkeypatch):
     settings = json.loads((bench.RESULTS / "tdmpc2.json").read_text())["settings"]
     assert [(g["task"], g["action_repeat"], g["mean_return"]) for g in settings] == [
         ("reacher", 4, four["final_return"]), ("reacher", 2, two["final_return"])]
-    assert "| reacher | 4 | 60 agent steps | 0.01 | mean | lr=0.001 | 3 |" in (bench.RESULTS / "tdmpc2.md").read_text()
+    row = "| reacher | 4 | 60 agent steps | 0.01 | mean | lr=0.001, std_min_start=0.5 | 3 |"
+    assert row in (bench.RESULTS / "tdmpc2.md").read_text()
 
 
 def test_set_reads_values_as_json_and_names_a_bad_pair(bench):
