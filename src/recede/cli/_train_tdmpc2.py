@@ -132,7 +132,7 @@ def tdmpc2(env_name: str, steps: int | None, out: str | None, resume: bool, seed
     try:
         settings = parse_settings(set_)
     except ValueError as e:
-        raise click.BadParameter(str(e), param_hint="--set") from None
+        raise click.UsageError(str(e)) from None
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                compile=compile_, threads=threads, eval_every=eval_every, eval_episodes=eval_episodes,
                seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
