@@ -87,8 +87,8 @@ class TDMPC2Config:
             linearly to ``std_min`` over ``std_min_decay_steps`` env steps, in planning, in the exploration
             noise (the refit std) and in evaluation alike: TD-MPC's schedule is 0.5 → 0.05 over 25k agent
             steps (100k env steps at its action repeat 4). On dm_control reacher-easy at 20k env steps it raised
-            the mean of 5 seeds from 496 to 597 (benchmarks/README §6); untested elsewhere, so the presets keep
-            TD-MPC2's constant floor.
+            the mean of 5 seeds from 496 to 597; on cartpole-balance it did not help (983 / 887 against 936 / 919
+            on two seeds, benchmarks/README §6), so the presets keep TD-MPC2's constant floor.
         std_min_decay_steps: env steps over which the floor falls from ``std_min_start`` to ``std_min``.
         execute: ``"mean"`` acts with MPPI's weighted mean; ``"sample"`` with one elite drawn by its weight
             (TD-MPC2, also when evaluating). The mean is the default, with which the ``small`` preset's results
