@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from recede.algos import MuZero, muzero_preset
-from recede.algos._muzero import evaluate_returns, play_vs_expert
+from recede.algos.muzero import evaluate_returns, play_vs_expert
 
 RESULTS = Path(__file__).parent / "results"
 PUBLISHED = {"tictactoe": "LightZero MuZero vs its bot: ~0.8-0.9 win+draw rate at ~25k env steps",

@@ -10,7 +10,7 @@ import torch
 from click.testing import CliRunner
 
 from recede.algos import MuZero, muzero_loss, muzero_preset, n_step_targets, play_vs_minimax
-from recede.algos._muzero import MuZeroReplay
+from recede.algos.muzero import MuZeroReplay
 from recede.cli import cli
 from recede.models import MuZeroNet, MuZeroNetConfig, h_inverse, h_transform, scalar_to_support, support_to_scalar
 

@@ -5,7 +5,7 @@ from recede.algos._run import RunDir, load_agent, recipe_names, register_recipe
 
 __all__ = ["PETS", "PETSConfig", "pets_preset", "PRESETS", "RunDir", "load_agent", "register_recipe", "recipe_names"]
 
-from recede.algos._tdmpc2 import (  # noqa: E402
+from recede.algos.tdmpc2 import (  # noqa: E402
     TDMPC2,
     TDMPC2_PRESETS,
     TDMPC2Config,
@@ -20,7 +20,7 @@ from recede.algos._tdmpc2 import (  # noqa: E402
 __all__ += ["TDMPC2", "TDMPC2Config", "tdmpc2_preset", "TDMPC2_PRESETS", "td_targets", "tdmpc2_losses",
             "policy_loss", "heuristic_discount", "tdmpc2_planner"]
 
-from recede.algos._muzero import (  # noqa: E402
+from recede.algos.muzero import (  # noqa: E402
     MUZERO_PRESETS,
     MuZero,
     MuZeroConfig,

@@ -27,7 +27,7 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
     import torch
 
     from recede.algos import TDMPC2, tdmpc2_preset
-    from recede.algos._tdmpc2 import summary
+    from recede.algos.tdmpc2 import summary
     from recede.envs import names
 
     set_threads(threads)

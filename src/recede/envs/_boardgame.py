@@ -27,14 +27,14 @@ __all__ = ["BoardGameEnv"]
 class BoardGameEnv(gym.Env):
     """The self-play loop shared by recede's board games; subclasses set the board and the rules."""
 
-    metadata = {"render_modes": ["ansi"]}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 2}
     rows: int
     cols: int
     num_actions: int
 
     def __init__(self, render_mode: str | None = None) -> None:
-        if render_mode not in (None, "ansi"):
-            raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
+        if render_mode not in (None, "ansi", "rgb_array"):
+            raise ValueError(f"render_mode must be None, 'ansi' or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self.observation_space = gym.spaces.Box(0.0, 1.0, (3, self.rows, self.cols), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(self.num_actions)
@@ -113,7 +113,25 @@ class BoardGameEnv(gym.Env):
             return self.observation(), 0.0, True, False, info
         return self.observation(), 0.0, False, False, info
 
-    def render(self) -> str | None:
+    def render(self) -> str | np.ndarray | None:
+        """``"ansi"``: the board as text; ``"rgb_array"``: :meth:`board_image`."""
         if self.render_mode == "ansi":
             return self.render_board()
+        if self.render_mode == "rgb_array":
+            return self.board_image()
         return None
+
+    def board_image(self, cell: int = 48) -> np.ndarray:
+        """The board as ``uint8 [rows * cell, cols * cell, 3]``: a grid, the first player's stones red, the
+        second's yellow (Connect Four's colours, also used for tic-tac-toe's X and O)."""
+        h, w = self.rows * cell, self.cols * cell
+        img = np.full((h, w, 3), (30, 70, 160), dtype=np.uint8)
+        yy, xx = np.mgrid[0:cell, 0:cell]
+        disc = (yy - (cell - 1) / 2) ** 2 + (xx - (cell - 1) / 2) ** 2 <= (0.4 * cell) ** 2
+        colours = {0: (235, 235, 235), 1: (220, 40, 40), -1: (245, 200, 30)}
+        for i, v in enumerate(self.board.tolist()):
+            r, c = divmod(i, self.cols)
+            block = img[r * cell:(r + 1) * cell, c * cell:(c + 1) * cell]
+            block[disc] = colours[int(v)]
+        img[::cell, :] = img[:, ::cell] = (10, 30, 80)
+        return img

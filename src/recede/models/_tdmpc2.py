@@ -1,7 +1,7 @@
 """TD-MPC2's world model (Hansen, Su & Wang 2024) behind the :class:`~recede.models.WorldModel` protocol.
 
 A decoder-free latent model: it is trained only to predict rewards, values and its own next latent
-(the losses live in :mod:`recede.algos._tdmpc2`). Pieces, for state observations::
+(the losses live in :mod:`recede.algos.tdmpc2`). Pieces, for state observations::
 
     encode:   obs [..., O]            -> z [..., L]       MLP, SimNorm output
     step:     z, a [..., A]           -> z' [..., L]      MLP, SimNorm output

@@ -1,0 +1,176 @@
+"""The agent protocol every recipe implements, and the plumbing the recipes share.
+
+``recede eval``, ``recede play`` and sweeps call only this protocol (in the spirit of SB3's
+``learn / predict / save / load``), never a recipe's own attributes:
+
+- ``env_name`` and :meth:`Agent.make_env`: the task the agent acts in, built with the run's own settings
+  (action repeat, time limit, render mode), so an evaluation runs in the conditions of training.
+- :meth:`Agent.reset` (``seed``): forget warm starts and restart the agent's randomness.
+- :meth:`Agent.act`: the action for one observation ``[*obs_shape]`` or a batch ``[B, *obs_shape]``
+  (discrete tasks take the legal-move mask ``action_mask`` ``[A]`` / ``[B, A]``).
+- :meth:`Agent.evaluate`: noise-free episodes on a fresh env, an :class:`EvalResult` (board games: games
+  against the task's expert as first and as second player), optionally a GIF.
+- :meth:`Agent.save` / :meth:`Agent.load`: safetensors weights + JSON, never a pickle.
+- :meth:`Agent.learn`: train until a budget (each recipe's unit: episodes or env steps).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+__all__ = ["Agent", "EvalResult", "NonFiniteLossError", "check_finite_losses", "default_run_dir"]
+
+
+class NonFiniteLossError(FloatingPointError):
+    """A training loss became NaN or inf; the run stops before the bad update reaches a checkpoint."""
+
+
+def check_finite_losses(recipe: str, update: int, losses: dict[str, Any]) -> None:
+    """Raise :class:`NonFiniteLossError` naming the first non-finite entry of ``losses`` (scalars or tensors)."""
+    for name, value in losses.items():
+        v = float(value.detach().float().mean()) if hasattr(value, "detach") else float(value)
+        if not math.isfinite(v):
+            raise NonFiniteLossError(f"{recipe}: the {name} is {v} at update {update}; the run stops here, and its "
+                                     f"last checkpoint (written before this update) stays loadable")
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """What :meth:`Agent.evaluate` measured.
+
+    Attributes:
+        returns: the undiscounted return of each episode (board games: the agent's score per game, +1 a
+            win, 0 a draw, -1 a loss).
+        lengths: agent steps of each episode.
+        env_steps: environment (physics) steps in all, ``sum(lengths) * action_repeat``.
+        action_repeat: physics steps per agent step of the env that was evaluated.
+        video: the GIF written, or ``None``.
+        games: board games only: ``{"first": {"wins", "draws", "losses"}, "second": {...}}`` against the expert.
+    """
+
+    returns: tuple[float, ...]
+    lengths: tuple[int, ...]
+    env_steps: int
+    action_repeat: int = 1
+    video: str | None = None
+    games: dict[str, dict[str, int]] | None = field(default=None)
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns)) if self.returns else math.nan
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"returns": [round(float(r), 3) for r in self.returns],
+                               "mean_return": round(self.mean_return, 3), "lengths": list(self.lengths),
+                               "env_steps": self.env_steps, "action_repeat": self.action_repeat}
+        if self.games is not None:
+            out["games"] = self.games
+        if self.video is not None:
+            out["video"] = self.video
+        return out
+
+
+class Agent(abc.ABC):
+    """The protocol of a trained (or training) recipe agent; see the module's docstring.
+
+    Subclasses set ``algo`` (the ``config.json`` name), ``config`` (a :class:`~recede.algos.RecipeConfig`
+    with an ``env`` field) and implement the abstract methods. :meth:`evaluate` is shared.
+    """
+
+    algo: ClassVar[str]
+    config: Any
+
+    @property
+    def env_name(self) -> str:
+        """The ``recede.envs`` name of the task."""
+        return str(self.config.env)
+
+    @abc.abstractmethod
+    def make_env(self, *, render_mode: str | None = None) -> Any:
+        """A fresh env of the task with the run's own settings (action repeat, time limit)."""
+
+    @property
+    def episode_limit(self) -> int:
+        """Agent steps after which an episode is cut (the run's time limit)."""
+        return 1000
+
+    @abc.abstractmethod
+    def reset(self, seed: int | None = None) -> None:
+        """Forget warm starts and restart the agent's randomness from ``seed``."""
+
+    @abc.abstractmethod
+    def act(self, obs: Any, *, action_mask: Any = None) -> np.ndarray:
+        """The noise-free action for ``obs [*obs_shape]`` (one env) or ``[B, *obs_shape]`` (a batch)."""
+
+    @abc.abstractmethod
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the agent to folder ``path`` (safetensors + JSON)."""
+
+    @classmethod
+    @abc.abstractmethod
+    def load(cls, path: str | os.PathLike, **kwargs: Any) -> Agent:
+        """Rebuild an agent from :meth:`save`'s folder or a run directory's latest checkpoint."""
+
+    def close(self) -> None:
+        """Release files the agent holds open (its run's TensorBoard writer)."""
+        run = getattr(self, "run", None)
+        if run is not None:
+            run.close()
+
+    def evaluate(self, episodes: int = 5, *, seed: int = 12_345, video: str | os.PathLike | None = None,
+                 max_steps: int | None = None, callback: Callable[[int, int, float], None] | None = None
+                 ) -> EvalResult:
+        """``episodes`` noise-free episodes on fresh envs of the task (reset seeds ``seed + i``).
+
+        ``video``: write the first episode's frames there as a GIF. ``max_steps`` cuts episodes shorter than
+        the run's limit. ``callback(episode, t, return_so_far)`` is called after every step.
+        """
+        from recede.algos._video import save_gif
+
+        if not isinstance(episodes, int) or episodes < 1:
+            raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
+        env = self.make_env(render_mode="rgb_array" if video else None)
+        limit = min(max_steps or self.episode_limit, self.episode_limit)
+        returns, lengths, frames = [], [], []
+        for ep in range(episodes):
+            obs, info = env.reset(seed=seed + ep)
+            self.reset(seed + ep)
+            total, t, done = 0.0, 0, False
+            if video and ep == 0:
+                frames.append(env.render())
+            while not done and t < limit:
+                obs, r, term, trunc, info = env.step(self.act(obs, action_mask=info.get("action_mask")))
+                total, t, done = total + float(r), t + 1, bool(term or trunc)
+                if video and ep == 0:
+                    frames.append(env.render())
+                if callback is not None:
+                    callback(ep, t, total)
+            returns.append(total)
+            lengths.append(t)
+        repeat = int(getattr(env.unwrapped, "action_repeat", 1))
+        out = None
+        if video:
+            shown = [f for f in frames if f is not None]
+            if not shown:
+                raise ValueError(f"--video: {self.env_name} renders no frames")
+            out = str(save_gif(video, shown, fps=env.metadata.get("render_fps", 30), stride=2 if len(shown) > 300
+                               else 1))
+        env.close()
+        self.reset()
+        return EvalResult(tuple(returns), tuple(lengths), sum(lengths) * repeat, repeat, out)
+
+
+def default_run_dir(algo: str, env: str) -> str:
+    """``runs/ALGO-ENV-YYYYmmdd-HHMMSS`` (``/`` and ``:`` of env names made safe)."""
+    import time
+
+    safe = env.replace("/", "_").replace(":", "_")
+    return str(Path("runs") / f"{algo}-{safe}-{time.strftime('%Y%m%d-%H%M%S')}")

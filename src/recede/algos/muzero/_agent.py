@@ -1,0 +1,367 @@
+"""MuZero (Schrittwieser et al. 2020): learned latent dynamics searched by batched MCTS, in self-play.
+
+The recipe composes the pieces below it and adds no search code::
+
+    MuZeroNet (models: representation / dynamics / prediction, categorical h(x) heads)
+        -> MuZeroSearch or GumbelMuZeroSearch (planners.mcts) over net.root / net.recurrent
+
+What lives here: the value targets (:func:`n_step_targets`), the K-step unrolled loss
+(:func:`muzero_loss`, dynamics gradient scaled by 1/2, each unrolled step's loss by 1/K), the replay of
+searched games (:class:`MuZeroReplay`, prioritised optionally), self-play over ``num_envs`` environments
+searched together in one batched search, evaluation (returns, or games against the perfect tic-tac-toe
+player) and the run directory (:class:`~recede.algos.RunDir`: config, metrics, safetensors checkpoints,
+one replay file per game, ``resume``).
+
+Two-player games (``tictactoe``, ``connect4``) are played by one agent against itself; observations and rewards are
+from the mover's point of view, the search runs with ``zero_sum=True``, and the value targets flip sign
+per ply (:func:`n_step_targets` with ``zero_sum=True``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from recede._io import load_checkpoint, save_checkpoint
+from recede.algos._run import RunDir, register_recipe
+from recede.algos.muzero._config import MuZeroConfig, muzero_preset
+from recede.algos.muzero._envs import legal_mask, make_discrete_env
+from recede.algos.muzero._evaluation import evaluate_returns, play_vs_expert
+from recede.algos.muzero._loss import muzero_loss
+from recede.algos.muzero._replay import MuZeroBatch, MuZeroReplay
+from recede.models._muzero import MuZeroNet, MuZeroNetConfig, support_to_scalar
+from recede.planners.mcts import GumbelMuZeroSearch, MuZeroSearch, SearchResult
+
+__all__ = ["MuZero"]
+
+
+class MuZero:
+    """The MuZero recipe: self-play with a batched tree search over a learned model, and its training.
+
+    Args:
+        env: the environment's name (overrides ``config.env`` when given).
+        config: a :class:`MuZeroConfig` (default: ``muzero_preset(env)``).
+        run_dir: a run directory to write (config, metrics, checkpoints, replay); None keeps everything
+            in memory.
+        resume: continue the run in ``run_dir`` from its last checkpoint (and all its stored games).
+        tensorboard: also log to ``run_dir/tb``.
+    """
+
+    def __init__(self, env: str | None = None, *, config: MuZeroConfig | None = None,
+                 run_dir: str | os.PathLike | None = None, resume: bool = False, tensorboard: bool = True) -> None:
+        self.run: RunDir | None = None
+        if run_dir is not None:
+            self.run = RunDir(run_dir, resume=resume, tensorboard=tensorboard)
+            if resume:
+                config = MuZeroConfig.from_dict(self.run.read_config()["config"])
+        if config is None:
+            if env is None:
+                raise ValueError("MuZero needs env or config")
+            config = muzero_preset(env)
+        elif env is not None and env != config.env and not resume:
+            config = dataclasses.replace(config, env=env)
+        self.config = c = config
+        probe = make_discrete_env(c.env, c.max_episode_steps)
+        self.num_actions = int(probe.action_space.n)
+        self.obs_shape = tuple(int(x) for x in probe.observation_space.shape)
+        symmetries = getattr(probe.unwrapped, "symmetries", None) if c.augment else None
+        if c.augment and symmetries is None:
+            raise ValueError(f"augment=True needs an env with board symmetries; {c.env!r} has none")
+        probe.close()
+        torch.manual_seed(c.seed)
+        self.net_config = MuZeroNetConfig(obs_shape=self.obs_shape, num_actions=self.num_actions, **c.net)
+        self.net = MuZeroNet(self.net_config, discount=c.discount)
+        self.optim = torch.optim.Adam(self.net.parameters(), lr=c.lr, weight_decay=c.weight_decay)
+        self.rng = np.random.default_rng(c.seed)
+        self.search_train = self._make_search(training=True, seed=c.seed)
+        self.search_eval = self._make_search(training=False, seed=c.seed + 1)
+        self.env_steps = self.updates = self.games = 0
+        self.train_seconds = 0.0
+        self._update_credit = 0.0
+        self.last: dict[str, Any] = {}
+        self.last_row: dict[str, Any] | None = None
+        self.replay = MuZeroReplay(c, self.num_actions, None if self.run is None else self.run.replay_dir,
+                                   symmetries=symmetries)
+        if self.run is not None:
+            if resume and self.run.has_checkpoint():
+                tensors, state = self.run.load_checkpoint()
+                self._load_state(tensors, state)
+                self.run.set_rows(state.get("metrics_rows", []))
+            elif not resume:
+                self.run.write_config({"algo": "muzero", "env": c.env, "config": c.to_dict(),
+                                       "net": self.net_config.to_dict()})
+
+    # ------------------------------------------------------------------------------ search
+    def _make_search(self, *, training: bool, seed: int, simulations: int | None = None) -> Any:
+        c = self.config
+        sims = simulations or (c.num_simulations if training else c.eval_simulations)
+        if c.search == "gumbel":
+            return GumbelMuZeroSearch(num_simulations=sims, max_considered_actions=c.max_considered_actions,
+                                      gumbel_scale=1.0 if training else 0.0, zero_sum=c.zero_sum, seed=seed)
+        return MuZeroSearch(num_simulations=sims, dirichlet_alpha=c.dirichlet_alpha,
+                            dirichlet_fraction=c.dirichlet_fraction if training else 0.0,
+                            temperature=c.temperature if training else 0.0, zero_sum=c.zero_sum, seed=seed)
+
+    def search(self, obs: Any, legal: Any = None, *, training: bool = False, simulations: int | None = None,
+               seed: int | None = None) -> SearchResult:
+        """Search ``B`` roots from real observations ``obs [B, *obs_shape]``.
+
+        Args:
+            legal: ``[B, A]`` bool, True where a move is legal (None: all).
+            training: the self-play search (root noise, sampled action) instead of the evaluation one.
+            simulations, seed: a one-off evaluation search with these settings.
+        """
+        obs_t = torch.as_tensor(np.asarray(obs, np.float32))
+        if obs_t.dim() == len(self.obs_shape):
+            raise ValueError(f"obs must be batched: [B, {', '.join(map(str, self.obs_shape))}], "
+                             f"got {tuple(obs_t.shape)}")
+        self.net.eval()
+        logits, value, state = self.net.root(obs_t)
+        invalid = None if legal is None else ~torch.as_tensor(np.asarray(legal, bool))
+        if simulations is not None or seed is not None:
+            s = self._make_search(training=training, seed=self.config.seed + 1 if seed is None else seed,
+                                  simulations=simulations)
+        else:
+            s = self.search_train if training else self.search_eval
+        return s(self.net.recurrent, logits, value, state, invalid_actions=invalid)
+
+    def act(self, obs: Any, legal: Any = None, *, simulations: int | None = None) -> np.ndarray:
+        """The evaluation action ``[B]`` for observations ``obs [B, ...]`` (no noise)."""
+        return self.search(obs, legal, simulations=simulations).action.numpy()
+
+    # ------------------------------------------------------------------------------ training
+    def update(self) -> dict[str, Any]:
+        """One gradient step on a sampled batch; returns the loss parts."""
+        self.net.train()
+        lr = self.learning_rate()
+        for group in self.optim.param_groups:
+            group["lr"] = lr
+        batch = self.replay.sample(self.config.batch_size, self.rng)
+        if batch.boot_obs is not None:
+            batch = batch.with_values(self.fresh_values(batch))
+        loss, info = muzero_loss(self.net, batch, value_loss_weight=self.config.value_loss_weight)
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.net.parameters(), 5.0)
+        self.optim.step()
+        self.replay.update_priorities(batch.index, info.pop("priority"))
+        self.updates += 1
+        return info
+
+    @torch.no_grad()
+    def fresh_values(self, batch: MuZeroBatch) -> torch.Tensor:
+        """``[N, K+1]`` value targets whose bootstrap ``v_{t+n}`` is the network's value now (value reanalyse):
+        ``part + weight * v(boot_obs)``; targets past a terminal state stay 0."""
+        N, K1 = batch.boot_weight.shape
+        flat = batch.boot_obs.reshape((N * K1,) + tuple(batch.boot_obs.shape[2:]))
+        _, vlog = self.net.predict(self.net.represent(flat))
+        v = support_to_scalar(vlog, self.net.support_size).reshape(N, K1)
+        return batch.value_part + batch.boot_weight * v
+
+    def learning_rate(self) -> float:
+        """The learning rate at the current env step (``lr_schedule``)."""
+        c = self.config
+        if c.lr_schedule == "constant":
+            return c.lr
+        frac = min(self.env_steps / c.env_steps, 1.0)
+        return c.lr * (c.lr_final + (1.0 - c.lr_final) * 0.5 * (1.0 + math.cos(math.pi * frac)))
+
+    def train(self, *, callback: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+        """Self-play and learn until ``config.env_steps`` (or ``max_minutes``); returns a summary.
+
+        ``callback`` receives events: ``{"event": "step", "env_steps", "loss", ...}`` after each batched
+        step and ``{"event": "report", ...}`` with each metrics row.
+        """
+        c = self.config
+        B, A = c.num_envs, self.num_actions
+        envs = [make_discrete_env(c.env, c.max_episode_steps) for _ in range(B)]
+        seed0 = c.seed * 100_003 + self.games
+        cur: list[dict[str, list]] = []
+        obs = np.zeros((B, *self.obs_shape), np.float32)
+        legal = np.ones((B, A), bool)
+        for i, e in enumerate(envs):
+            o, info = e.reset(seed=seed0 + i)
+            obs[i], legal[i] = o, legal_mask(info, A)
+            cur.append({"obs": [o], "action": [], "reward": [], "policy": [], "value": []})
+        next_seed = seed0 + B
+        returns: list[float] = []
+        lengths: list[int] = []
+        losses: list[float] = []
+        start = time.perf_counter()
+        t0 = self.train_seconds
+        next_report = (self.env_steps // c.report_every + 1) * c.report_every
+        while self.env_steps < c.env_steps:
+            if c.max_minutes is not None and self.train_seconds >= 60.0 * c.max_minutes:
+                break
+            res = self.search(obs, legal, training=True)
+            acts = res.action.numpy()
+            if c.explore_moves is not None:
+                late = np.array([len(g["action"]) >= c.explore_moves for g in cur])
+                if late.any():  # the noise-free best: the top improved policy among the most visited
+                    visits = res.visit_counts
+                    top = visits == visits.max(dim=1, keepdim=True).values
+                    best = res.action_weights.masked_fill(~top, -1.0).argmax(dim=1).numpy()
+                    acts = np.where(late, best, acts)
+            pol = res.action_weights.numpy()
+            rv = res.root_value.numpy()
+            done_rows = []
+            for i, e in enumerate(envs):
+                o, r, term, trunc, info = e.step(int(acts[i]))
+                g = cur[i]
+                g["action"].append(int(acts[i]))
+                g["reward"].append(float(r))
+                g["policy"].append(pol[i])
+                g["value"].append(float(rv[i]))
+                g["obs"].append(o)
+                if term or trunc:
+                    done_rows.append((i, bool(term)))
+                else:
+                    obs[i], legal[i] = o, legal_mask(info, A)
+            self.env_steps += B
+            if done_rows:
+                final = np.stack([cur[i]["obs"][-1] for i, _ in done_rows]).astype(np.float32)
+                with torch.no_grad():
+                    self.net.eval()
+                    boot = self.net.root(torch.from_numpy(final))[1].numpy()
+                for (i, term), bv in zip(done_rows, boot, strict=True):
+                    g = cur[i]
+                    self.replay.add(np.stack(g["obs"]), np.array(g["action"]), np.array(g["reward"]),
+                                    np.stack(g["policy"]), np.array(g["value"] + [0.0 if term else float(bv)]),
+                                    terminated=term)
+                    self.games += 1
+                    returns.append(float(np.sum(g["reward"])))
+                    lengths.append(len(g["action"]))
+                    o, info = envs[i].reset(seed=next_seed)
+                    next_seed += 1
+                    obs[i], legal[i] = o, legal_mask(info, A)
+                    cur[i] = {"obs": [o], "action": [], "reward": [], "policy": [], "value": []}
+            if self.env_steps >= c.warmup_steps and len(self.replay) > 0:
+                self._update_credit += c.updates_per_step * B
+                while self._update_credit >= 1.0:
+                    self._update_credit -= 1.0
+                    info = self.update()
+                    losses.append(info["loss"])
+                    self.last = info
+            self.train_seconds = t0 + time.perf_counter() - start
+            if callback is not None:
+                callback({"event": "step", "env_steps": self.env_steps, "updates": self.updates,
+                          "games": self.games, "loss": self.last.get("loss", float("nan")),
+                          "return": float(np.mean(returns[-50:])) if returns else float("nan"),
+                          "steps_per_s": self.env_steps / max(self.train_seconds, 1e-9)})
+            if self.env_steps >= next_report or self.env_steps >= c.env_steps:
+                next_report = (self.env_steps // c.report_every + 1) * c.report_every
+                row = self._report(returns, lengths, losses)
+                returns, lengths, losses = [], [], []
+                if callback is not None:
+                    callback({"event": "report", **row})
+        for e in envs:
+            e.close()
+        reported = self.run.rows[-1] if self.run is not None and self.run.rows else self.last_row
+        if reported is not None and reported.get("env_steps") == self.env_steps:
+            row = dict(reported)  # nothing new since the last report (or a resumed run that was complete)
+        else:
+            row = self._report(returns, lengths, losses)
+            if callback is not None:
+                callback({"event": "report", **row})
+        if self.run is not None:
+            self.run.close()
+        return row
+
+    def _report(self, returns: list[float], lengths: list[int], losses: list[float]) -> dict[str, Any]:
+        row: dict[str, Any] = {"env_steps": self.env_steps, "updates": self.updates, "games": self.games,
+                               "wall_s": round(self.train_seconds, 1),
+                               "train_return": float(np.mean(returns)) if returns else float("nan"),
+                               "train_length": float(np.mean(lengths)) if lengths else float("nan"),
+                               "loss": float(np.mean(losses)) if losses else float("nan")}
+        for k in ("value_loss", "reward_loss", "policy_loss"):
+            row[k] = self.last.get(k, float("nan"))
+        row.update(self.evaluate(self.config.eval_games))
+        self.last_row = row
+        if self.run is not None:
+            self.run.log(row, step=self.env_steps)
+            self.save_checkpoint()
+        return row
+
+    # ------------------------------------------------------------------------------ evaluation
+    def evaluate(self, games: int, *, simulations: int | None = None, seed: int = 12345) -> dict[str, Any]:
+        """Board games: ``games`` games per side against the game's expert player (tic-tac-toe's perfect
+        minimax, Connect Four's alpha-beta); otherwise the mean return of ``games`` episodes. Returns the
+        figures as a dict."""
+        if self.config.zero_sum and hasattr(make_discrete_env(self.config.env).unwrapped, "expert_move"):
+            first = play_vs_expert(self, games, agent_first=True, simulations=simulations, seed=seed)
+            second = play_vs_expert(self, games, agent_first=False, simulations=simulations, seed=seed + 1)
+            return {"eval_games": games, **{f"first_{k}": v for k, v in first.items()},
+                    **{f"second_{k}": v for k, v in second.items()}}
+        rets = evaluate_returns(self, games, simulations=simulations, seed=seed)
+        return {"eval_return": float(np.mean(rets)), "eval_return_min": float(np.min(rets)), "eval_episodes": games}
+
+    # ------------------------------------------------------------------------------ checkpoints
+    def state_tensors(self) -> dict[str, torch.Tensor]:
+        tensors = {f"net.{k}": v.detach().clone() for k, v in self.net.state_dict().items()}
+        for i, st in self.optim.state_dict()["state"].items():
+            for k, v in st.items():
+                tensors[f"optim.{i}.{k}"] = torch.as_tensor(v).clone()
+        tensors["rng.search_train"] = self.search_train.generator.get_state()
+        tensors["rng.search_eval"] = self.search_eval.generator.get_state()
+        return tensors
+
+    def state_json(self) -> dict[str, Any]:
+        groups = []
+        for g in self.optim.state_dict()["param_groups"]:
+            groups.append({k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()})
+        return {"env_steps": self.env_steps, "updates": self.updates, "games": self.games,
+                "train_seconds": self.train_seconds, "update_credit": self._update_credit,
+                "rng": self.rng.bit_generator.state, "param_groups": groups, "config": self.config.to_dict(),
+                "net": self.net_config.to_dict()}
+
+    def save_checkpoint(self, path: str | os.PathLike | None = None) -> Path:
+        """Write the weights, optimiser, counters and generators (``run_dir/checkpoints/latest`` by default)."""
+        if path is None:
+            if self.run is None:
+                raise ValueError("save_checkpoint needs a path when the agent has no run directory")
+            return self.run.save_checkpoint(self.state_tensors(), self.state_json())
+        return save_checkpoint(path, self.state_tensors(), self.state_json())
+
+    def _load_state(self, tensors: dict[str, torch.Tensor], state: dict[str, Any]) -> None:
+        self.net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+        opt_state: dict[int, dict[str, torch.Tensor]] = {}
+        for k, v in tensors.items():
+            if k.startswith("optim."):
+                _, i, name = k.split(".", 2)
+                opt_state.setdefault(int(i), {})[name] = v
+        groups = [{k: (tuple(v) if k == "betas" else v) for k, v in g.items()} for g in state["param_groups"]]
+        if opt_state:
+            self.optim.load_state_dict({"state": opt_state, "param_groups": groups})
+        self.search_train.generator.set_state(tensors["rng.search_train"])
+        self.search_eval.generator.set_state(tensors["rng.search_eval"])
+        self.env_steps, self.updates, self.games = state["env_steps"], state["updates"], state["games"]
+        self.train_seconds = float(state["train_seconds"])
+        self._update_credit = float(state.get("update_credit", 0.0))
+        self.rng.bit_generator.state = state["rng"]
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> MuZero:
+        """Rebuild a trained agent from a run directory or a checkpoint folder (no training state needed)."""
+        path = Path(path)
+        ckpt = path / "checkpoints" / "latest" if (path / "config.json").is_file() else path
+        tensors, state = load_checkpoint(ckpt)
+        agent = cls(config=MuZeroConfig.from_dict(state["config"]))
+        agent._load_state(tensors, state)
+        agent.net.eval()
+        return agent
+
+
+def _load_run(path: str | os.PathLike, **_: Any) -> MuZero:
+    return MuZero.load(path)
+
+
+register_recipe("muzero", _load_run)
+

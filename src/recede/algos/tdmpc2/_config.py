@@ -1,0 +1,197 @@
+"""TD-MPC2's settings, presets and the small functions derived from them (planner, env, discount)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from recede.envs import make as make_env
+from recede.models._tdmpc2 import TDMPC2_SIZES
+from recede.planners import MPPI
+
+__all__ = ["TDMPC2Config", "TDMPC2_PRESETS", "tdmpc2_preset", "tdmpc2_planner", "heuristic_discount"]
+
+
+@dataclass(frozen=True)
+class TDMPC2Config:
+    """Every setting of a TD-MPC2 run (kept in the run's ``config.json``); defaults are the paper's.
+
+    Attributes:
+        env: the ``recede.envs`` name of the task (``"dmc:cartpole-balance"``).
+        seed: seeds env resets, random actions, initialisation, batches and planning noise.
+        size: model size, a key of ``recede.models.TDMPC2_SIZES`` (``"small"`` ~1M, ``"default"`` ~5M).
+        steps: environment steps to train for (agent steps × action repeat).
+        action_repeat: physics-control steps per agent step, passed to the env when it is built by name
+            (``None``: the env's own, 2 for ``dmc:*``). TD-MPC2 repeats 2 on every dm_control task; TD-MPC
+            repeats 4 by default (8 on cartpole, 2 on walker), which is the setting of its published curves.
+        seed_steps: agent steps of random actions before the first update (``None``: max(1000, 5 episodes)).
+        max_episode_steps: cut episodes to this many agent steps (``None``: the env's own limit).
+        episodic: learn a termination head (``None``: no for ``dmc:*`` tasks, yes otherwise).
+        batch_size: sequences per update.
+        horizon: ``H``, both the unrolled training horizon and the planning horizon.
+        lr: Adam learning rate (the encoder's is ``lr * enc_lr_scale``). TD-MPC2's 3e-4; TD-MPC's 1e-3 did
+            better on dm_control reacher-easy at 20k env steps (benchmarks/README §6), the only task measured at it.
+        enc_lr_scale: scale of the encoder's learning rate.
+        grad_clip_norm: max gradient norm of the model and of the policy update.
+        rho: ``ρ``, the per-step weight ``ρ^t`` of the losses over the unrolled horizon.
+        consistency_coef, reward_coef, value_coef, termination_coef: weights of the model loss terms.
+        entropy_coef: weight of the policy's entropy bonus.
+        tau: EMA rate of the target Q heads (and of the Q scale of the policy loss); TD-MPC2's 0.01. The
+            ``small`` preset uses 0.05: its 20k-step budget is 10k updates, after which the value at 0.01 has
+            propagated to about a third of the return (cartpole-balance: 66–97 predicted against ~180 measured),
+            too little to see rewards beyond the 3-step horizon (benchmarks/README §6).
+        discount: ``γ`` (``None``: TD-MPC2's heuristic from the episode length, see :func:`heuristic_discount`).
+        samples, policy_samples, elites, iterations: MPPI's budget (TD-MPC2: 512, 24, 64, 6).
+        temperature: MPPI's ``λ`` (weights ``∝ exp(R/λ)``): TD-MPC2's 0.5 multiplier is 2.0 here.
+        std_min, std_max: clamp of MPPI's refit std; a fresh step starts at ``std_max``.
+        std_min_start: ``None`` keeps the floor at ``std_min`` (TD-MPC2). Otherwise the floor starts here and falls
+            linearly to ``std_min`` over ``std_min_decay_steps`` env steps, in planning, in the exploration
+            noise (the refit std) and in evaluation alike: TD-MPC's schedule is 0.5 → 0.05 over 25k agent
+            steps (100k env steps at its action repeat 4). On dm_control reacher-easy at 20k env steps it raised
+            the mean of 5 seeds from 496 to 597; on cartpole-balance it did not help (983 / 887 against 936 / 919
+            on two seeds, benchmarks/README §6), so the presets keep TD-MPC2's constant floor.
+        std_min_decay_steps: env steps over which the floor falls from ``std_min_start`` to ``std_min``.
+        execute: ``"mean"`` acts with MPPI's weighted mean; ``"sample"`` with one elite drawn by its weight
+            (TD-MPC2, also when evaluating). The mean is the default, with which the ``small`` preset's results
+            were measured; neither is clearly better (benchmarks/README §6, τ = 0.01: cartpole-balance 846 / 817
+            with the mean, 872 / 838 with sampled elites on the same two seeds).
+        explore: add ``std``-scaled Gaussian noise to executed actions while training.
+        eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
+        eval_episodes: episodes per evaluation.
+        compile: ``torch.compile`` the planning rollout and the update (GPU; the first calls pay compile time).
+        checkpoint_every: write ``checkpoints/latest`` every this many episodes (1: after each).
+    """
+
+    env: str
+    seed: int = 0
+    size: str = "default"
+    steps: int = 100_000
+    action_repeat: int | None = None
+    seed_steps: int | None = None
+    max_episode_steps: int | None = None
+    episodic: bool | None = None
+    batch_size: int = 256
+    horizon: int = 3
+    lr: float = 3e-4
+    enc_lr_scale: float = 0.3
+    grad_clip_norm: float = 20.0
+    rho: float = 0.5
+    consistency_coef: float = 20.0
+    reward_coef: float = 0.1
+    value_coef: float = 0.1
+    termination_coef: float = 1.0
+    entropy_coef: float = 1e-4
+    tau: float = 0.01
+    discount: float | None = None
+    samples: int = 512
+    policy_samples: int = 24
+    elites: int = 64
+    iterations: int = 6
+    temperature: float = 2.0
+    std_min: float = 0.05
+    std_max: float = 2.0
+    std_min_start: float | None = None
+    std_min_decay_steps: int = 100_000
+    execute: str = "mean"
+    explore: bool = True
+    eval_every: int = 0
+    eval_episodes: int = 1
+    compile: bool = False
+    checkpoint_every: int = 1
+
+    def __post_init__(self) -> None:
+        self._check_types()
+        if self.size not in TDMPC2_SIZES:
+            raise ValueError(f"size must be one of {', '.join(TDMPC2_SIZES)}, got {self.size!r}")
+        for name in ("steps", "batch_size", "horizon", "samples", "elites", "iterations", "checkpoint_every",
+                     "eval_episodes", "std_min_decay_steps"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        if self.action_repeat is not None and (not isinstance(self.action_repeat, int)
+                                               or isinstance(self.action_repeat, bool) or self.action_repeat < 1):
+            raise ValueError(f"action_repeat must be None or an int >= 1, got {self.action_repeat!r}")
+        if not 0 <= self.policy_samples < self.samples:
+            raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
+        if not 0 < self.rho <= 1:
+            raise ValueError(f"rho must be in (0, 1], got {self.rho}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not 0 < self.std_min <= self.std_max:
+            raise ValueError(f"need 0 < std_min <= std_max, got std_min={self.std_min}, std_max={self.std_max}")
+        if self.std_min_start is not None and not self.std_min <= self.std_min_start <= self.std_max:
+            raise ValueError(f"std_min_start must be None or in [std_min={self.std_min}, std_max={self.std_max}], "
+                             f"got {self.std_min_start}")
+        if self.execute not in ("sample", "mean"):
+            raise ValueError(f"execute must be 'sample' or 'mean', got {self.execute!r}")
+
+    def _check_types(self) -> None:
+        """Each setting has its annotated type (``int`` also for a ``float``, stored as float)."""
+        kinds = {"int": int, "float": float, "bool": bool, "str": str}
+        for f in dataclasses.fields(self):
+            kind, _, optional = str(f.type).partition(" | ")
+            v = getattr(self, f.name)
+            if v is None and optional == "None":
+                continue
+            ok = isinstance(v, kinds[kind]) and not (kind != "bool" and isinstance(v, bool))
+            if kind == "float" and isinstance(v, int) and not isinstance(v, bool):
+                object.__setattr__(self, f.name, float(v))
+                ok = True
+            if not ok:
+                raise ValueError(f"{f.name} must be {'None or ' if optional else ''}{'an' if kind == 'int' else 'a'} "
+                                 f"{kind}, got {v!r}")
+
+    def replace(self, **changes: Any) -> TDMPC2Config:
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown TD-MPC2 settings {sorted(unknown)}; valid: "
+                             f"{', '.join(f.name for f in dataclasses.fields(self))}")
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+# "small" is sized for 2 CPU cores and 20k env steps (benchmarks/tdmpc2.py): a smaller model and faster
+# target heads; "default" is the paper's; "debug" for tests and smoke runs.
+TDMPC2_PRESETS: dict[str, dict[str, Any]] = {
+    "default": dict(size="default"),
+    "small": dict(size="small", steps=20_000, tau=0.05),
+    "debug": dict(size="debug", steps=400, seed_steps=60, batch_size=16, samples=32, policy_samples=4, elites=8,
+                  iterations=2, max_episode_steps=50),
+}
+
+
+def tdmpc2_preset(env: str, preset: str = "small", **overrides: Any) -> TDMPC2Config:
+    """The :class:`TDMPC2Config` of ``preset`` (``"default"``, ``"small"``, ``"debug"``) for ``env``."""
+    if preset not in TDMPC2_PRESETS:
+        raise ValueError(f"unknown TD-MPC2 preset {preset!r}; valid: {', '.join(TDMPC2_PRESETS)}")
+    return TDMPC2Config(env=env, **TDMPC2_PRESETS[preset]).replace(**overrides)
+
+
+def tdmpc2_planner(config: TDMPC2Config, action_dim: int) -> MPPI:
+    """TD-MPC2's search as the spine's MPPI: elites, refit std in ``[std_min, std_max]`` starting at
+    ``std_max`` each step, ``policy_samples`` of the ``samples`` from the policy prior, actions in ``[-1, 1]``."""
+    c = config
+    return MPPI(horizon=c.horizon, samples=c.samples, iterations=c.iterations, temperature=c.temperature,
+                noise_std=c.std_max, action_low=-1.0, action_high=1.0, action_dim=action_dim, elites=c.elites,
+                update_std=True, std_min=c.std_min, std_max=c.std_max, policy_samples=c.policy_samples,
+                execute=c.execute, seed=c.seed)
+
+
+def _make_env(name: str, action_repeat: int | None) -> Any:
+    """``recede.envs.make(name)``, with ``action_repeat`` passed on when set (``dmc:*`` tasks only)."""
+    if action_repeat is None:
+        return make_env(name)
+    if not name.startswith("dmc:"):
+        raise ValueError(f"action_repeat is a setting of the dmc:* tasks; {name!r} has none (leave it None)")
+    return make_env(name, action_repeat=action_repeat)
+
+
+def heuristic_discount(episode_length: int, *, denom: float = 5.0, low: float = 0.95, high: float = 0.995) -> float:
+    """TD-MPC2's discount from the episode length ``T``: ``clip((T/5 − 1)/(T/5), 0.95, 0.995)`` (0.99 at T=500)."""
+    frac = episode_length / denom
+    return float(min(max((frac - 1) / frac, low), high))
+
+
