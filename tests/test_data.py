@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import sys
+import textwrap
+
 import numpy as np
 import pytest
 
+from recede._io import atomic_save_npz, load_npz
 from recede.data import Episode, ReplayBuffer
 
 
@@ -61,6 +67,96 @@ def test_pending_episode_survives_as_interrupted(tmp_path):
     assert last.info.get("interrupted") == 1 and last.truncated[-1] and not last.terminated.any()
     np.testing.assert_array_equal(last.obs[:, 0], np.arange(6))
     assert not (tmp_path / "pending.npz").exists() and (tmp_path / "episode_000001.npz").exists()
+
+
+# A process that stores episodes of the given lengths and dies (os._exit: no cleanup, no finally block, as
+# SIGKILL) at its commit number KILL_AT, just before or just after the rename that stores the episode.
+_KILL_AT_COMMIT = textwrap.dedent("""
+    import os, sys
+    import numpy as np
+    from recede.data import _replay
+
+    directory, when, kill_at, lengths = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]
+    real_commit, commits = _replay._commit, []
+
+    def commit_or_die(pending, episode_file):
+        if len(commits) == kill_at:
+            if when == "after":
+                real_commit(pending, episode_file)
+            os._exit(9)
+        commits.append(episode_file)
+        real_commit(pending, episode_file)
+
+    _replay._commit = commit_or_die
+    buf = _replay.ReplayBuffer(directory)  # stores a leftover pending.npz
+    for n in [int(n) for n in lengths.split(",") if n]:
+        w = buf.start_episode(np.full(3, 100 * len(buf), np.float32))
+        for t in range(n):
+            w.add([t / 10], float(t), np.full(3, 100 * len(buf) + t + 1, np.float32), t == n - 1, False)
+        w.finish()
+""")
+
+
+@pytest.mark.parametrize("when", ["before", "after"])
+@pytest.mark.parametrize("during", ["finish", "reopening"])
+def test_a_kill_at_the_commit_stores_every_episode_exactly_once(tmp_path, during, when):
+    if during == "finish":  # the third episode's finish() dies at its commit
+        kill_at, lengths = "2", "3,4,5"
+    else:  # a run cut off mid-episode; the process reopening the buffer dies while it stores that episode
+        buf = ReplayBuffer(tmp_path)
+        _fill(buf, [3, 4])
+        w = buf.start_episode(np.full(3, 200, np.float32))
+        for t in range(5):
+            w.add([t / 10], float(t), np.full(3, 200 + t + 1, np.float32), False, False)
+        del w, buf
+        kill_at, lengths = "0", ""
+    child = subprocess.run([sys.executable, "-c", _KILL_AT_COMMIT, str(tmp_path), when, kill_at, lengths],
+                           capture_output=True, text=True, timeout=120)
+    assert child.returncode == 9, child.stderr[-2000:]  # it did die at the commit
+    on_disk = sorted(p.name for p in tmp_path.iterdir())
+    stored = [f"episode_{i:06d}.npz" for i in range(3)]
+    assert on_disk == (stored[:2] + ["pending.npz"] if when == "before" else stored)
+
+    again = ReplayBuffer(tmp_path)
+    assert [len(e) for e in again] == [3, 4, 5]
+    for i, ep in enumerate(again):
+        np.testing.assert_array_equal(ep.obs[:, 0], 100 * i + np.arange(len(ep) + 1))
+    interrupted = during == "reopening"  # only the episode cut off mid-way is marked, whichever kill came after
+    assert [e.info.get("interrupted") for e in again] == [None, None, 1 if interrupted else None]
+    last = again.episodes[-1]
+    assert bool(last.truncated[-1]) == interrupted and bool(last.terminated[-1]) != interrupted
+    assert sorted(p.name for p in tmp_path.iterdir()) == stored
+    _fill(again, [2])
+    assert [len(e) for e in ReplayBuffer(tmp_path)] == [3, 4, 5, 2]
+
+
+def test_a_pending_file_duplicating_a_stored_episode_is_dropped(tmp_path):
+    buf = ReplayBuffer(tmp_path)
+    _fill(buf, [3, 4, 5])
+    pending = tmp_path / "pending.npz"
+    shutil.copy(tmp_path / "episode_000002.npz", pending)  # numbered 2, and episode 2 is stored
+    again = ReplayBuffer(tmp_path)
+    assert [len(e) for e in again] == [3, 4, 5] and "interrupted" not in again.episodes[-1].info
+    assert not pending.exists()
+
+    # without a number, as the older layout wrote it (episode file written, pending.npz not yet removed)
+    older = {k: v for k, v in load_npz(tmp_path / "episode_000002.npz").items()
+             if k in ("obs", "action", "reward", "terminated", "truncated") or k.startswith("info.")}
+    atomic_save_npz(pending, older)
+    assert [len(e) for e in ReplayBuffer(tmp_path)] == [3, 4, 5] and not pending.exists()
+    atomic_save_npz(pending, {**older, "reward": older["reward"] + 1})  # a different episode: kept
+    again = ReplayBuffer(tmp_path)
+    assert [len(e) for e in again] == [3, 4, 5, 5] and again.episodes[-1].info["interrupted"] == 1
+
+
+def test_a_pending_file_numbered_past_the_stored_episodes_is_refused(tmp_path):
+    buf = ReplayBuffer(tmp_path)
+    _fill(buf, [3, 4, 5])
+    shutil.copy(tmp_path / "episode_000002.npz", tmp_path / "pending.npz")
+    (tmp_path / "episode_000001.npz").unlink()
+    (tmp_path / "episode_000002.npz").unlink()
+    with pytest.raises(ValueError, match="pending.npz is episode 2, but only 1 episodes are stored"):
+        ReplayBuffer(tmp_path)
 
 
 def test_episode_checks_shapes():

@@ -5,11 +5,25 @@ a step), ``action [T, A]``, ``reward [T]``, ``terminated [T]`` and ``truncated [
 transitions (``obs, action, next_obs, reward, terminated``) and fixed-length sequences are read off
 the episodes.
 
-Persistence (``ReplayBuffer(directory=...)``): each finished episode is written once, atomically, as
-``episode_000007.npz``; the episode being collected is rewritten as ``pending.npz`` after every step
-(:meth:`EpisodeWriter.flush`). A process killed at any moment therefore loses no stored transition:
-on reopening, a leftover ``pending.npz`` becomes a finished episode marked ``interrupted`` (its last
-step ``truncated``), so its transitions still train models.
+Persistence (``ReplayBuffer(directory=...)``): the episode being collected is rewritten as
+``pending.npz`` after every step (:meth:`EpisodeWriter.flush`, each write a temporary file renamed over
+the old one), and that file carries the number ``N`` the episode will be stored as. Storing a finished
+episode (:meth:`ReplayBuffer.add`, which :meth:`EpisodeWriter.finish` calls) is two steps:
+
+1. the finished episode is written to ``pending.npz``, marked complete (atomically, as above);
+2. the commit: ``os.replace("pending.npz", "episode_N.npz")`` (``N`` in six digits), one atomic rename.
+
+Until the rename the episode exists only as ``pending.npz``, after it only as ``episode_N.npz``:
+there is no moment at which both hold it, so a process killed at any moment leaves every episode
+stored exactly once and loses no stored transition. On reopening, a leftover ``pending.npz`` is
+
+- complete (killed between steps 1 and 2): renamed into place unchanged;
+- incomplete (killed mid-episode): stored as a finished episode marked ``interrupted`` (its last step
+  ``truncated``), committed the same way, so its transitions still train models;
+- numbered ``N`` while ``episode_N.npz`` already exists (only a copy made outside this class can
+  do that), or, without a number (written before numbers were), identical in observations, actions,
+  rewards and terminations to the last stored episode (the older remove-after-write commit killed
+  half-way): a duplicate, deleted.
 """
 
 from __future__ import annotations
@@ -30,6 +44,8 @@ __all__ = ["Episode", "ReplayBuffer", "EpisodeWriter", "Transitions", "Sequences
 _KEYS = ("obs", "action", "reward", "terminated", "truncated")
 _EPISODE_RE = re.compile(r"^episode_(\d{6,})\.npz$")
 PENDING = "pending.npz"
+_NUMBER = "replay.number"  # in pending.npz (and so in the episode file it becomes): the N of episode_N.npz
+_COMPLETE = "replay.complete"  # in pending.npz once it holds the finished episode, ready to be renamed
 
 
 @dataclass(frozen=True)
@@ -149,11 +165,21 @@ class EpisodeWriter:
     def flush(self) -> None:
         """Write the steps so far to the buffer's ``pending.npz`` (no-op for an in-memory buffer)."""
         if self.buffer.directory is not None:
-            atomic_save_npz(self.buffer.directory / PENDING, self.episode().arrays())
+            atomic_save_npz(self.buffer.directory / PENDING, {**self.episode().arrays(), _NUMBER: len(self.buffer)})
 
     def finish(self) -> Episode:
-        """Store the episode in the buffer (durably) and drop ``pending.npz``."""
+        """Store the episode in the buffer (durably: ``pending.npz`` is renamed to its episode file)."""
         return self.buffer.add(self.episode())
+
+
+def _commit(pending: Path, episode_file: Path) -> None:
+    """Store an episode: the one atomic step, renaming the finished ``pending.npz`` to its episode file."""
+    os.replace(pending, episode_file)
+
+
+def _same_steps(a: Episode, b: Episode) -> bool:
+    """Whether two episodes hold the same observations, actions, rewards and terminations."""
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("obs", "action", "reward", "terminated"))
 
 
 class ReplayBuffer:
@@ -161,7 +187,7 @@ class ReplayBuffer:
 
     Args:
         directory: where episodes are persisted; existing episodes there are loaded, and a leftover
-            ``pending.npz`` (a run killed mid-episode) is stored as an interrupted episode.
+            ``pending.npz`` (a run killed mid-episode or mid-commit) is stored, once (see the module docstring).
         obs_dtype: dtype observations are stored in.
     """
 
@@ -188,14 +214,36 @@ class ReplayBuffer:
             self._append(Episode.from_arrays(load_npz(p)))
         pending = self.directory / PENDING
         if pending.exists():
-            ep = Episode.from_arrays(load_npz(pending))
-            if len(ep) > 0:
-                trunc = ep.truncated.copy()
-                trunc[-1] = True
-                ep = Episode(ep.obs, ep.action, ep.reward, ep.terminated, trunc, {**ep.info, "interrupted": 1})
-                self.add(ep)
-            else:
-                pending.unlink()
+            self._recover(pending)
+
+    def _recover(self, pending: Path) -> None:
+        """Finish what a killed process left in ``pending.npz`` (see the module docstring)."""
+        arrays = load_npz(pending)
+        ep = Episode.from_arrays(arrays)
+        stored = len(self.episodes)
+        number = int(arrays[_NUMBER]) if _NUMBER in arrays else None
+        if number is None:
+            duplicate = stored > 0 and _same_steps(ep, self.episodes[-1])
+        elif number > stored:
+            raise ValueError(f"replay directory {self.directory}: {PENDING} is episode {number}, but only "
+                             f"{stored} episodes are stored (episode files are missing)")
+        else:
+            duplicate = number < stored
+        if duplicate:
+            pending.unlink()
+        elif _COMPLETE in arrays:
+            _commit(pending, self._episode_path(stored))
+            self._append(ep)
+        elif len(ep) > 0:
+            trunc = ep.truncated.copy()
+            trunc[-1] = True
+            self.add(Episode(ep.obs, ep.action, ep.reward, ep.terminated, trunc, {**ep.info, "interrupted": 1}))
+        else:
+            pending.unlink()
+
+    def _episode_path(self, number: int) -> Path:
+        assert self.directory is not None
+        return self.directory / f"episode_{number:06d}.npz"
 
     def _append(self, ep: Episode) -> None:
         if len(ep) and self.action_dim is None:
@@ -203,14 +251,17 @@ class ReplayBuffer:
         self.episodes.append(ep)
 
     def add(self, episode: Episode) -> Episode:
-        """Store a finished episode (on disk first, atomically, then in memory); returns it."""
+        """Store a finished episode (on disk first, committed by one atomic rename, then in memory); returns it.
+
+        One episode is collected at a time: ``pending.npz`` (an episode being collected) becomes this one.
+        """
         if not isinstance(episode, Episode):
             raise TypeError(f"add expects an Episode, got {type(episode).__name__}")
         if self.directory is not None:
-            atomic_save_npz(self.directory / f"episode_{len(self.episodes):06d}.npz", episode.arrays())
+            number = len(self.episodes)
             pending = self.directory / PENDING
-            if pending.exists():
-                pending.unlink()
+            atomic_save_npz(pending, {**episode.arrays(), _NUMBER: number, _COMPLETE: True})
+            _commit(pending, self._episode_path(number))
         self._append(episode)
         return episode
 
