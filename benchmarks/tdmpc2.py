@@ -96,7 +96,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
             stopped_early = agent.env_steps < steps
             break
     wall = time.perf_counter() - start
-    final_evals = agent.evaluate(final_eval, seed=EVAL_SEED) if final_eval else []
+    final_evals = agent.evaluate_returns(final_eval, seed=EVAL_SEED) if final_eval else []
     if final_evals:
         print(f"final evaluation ({final_eval} noise-free episodes): {final_evals}", flush=True)
     rows = agent.metrics
@@ -183,7 +183,7 @@ def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
     if episodes <= len(done):
         raise SystemExit(f"--final-eval must exceed the {len(done)} episodes {path.name} already has, got {episodes}")
     start = time.perf_counter()
-    more = agent.evaluate(episodes - len(done), seed=EVAL_SEED + len(done))
+    more = agent.evaluate_returns(episodes - len(done), seed=EVAL_SEED + len(done))
     print(f"episodes {len(done)}..{episodes - 1}: {more}", flush=True)
     res["final_eval_returns"] = done + more
     res["final_return"] = float(np.mean(res["final_eval_returns"]))

@@ -295,9 +295,9 @@ def test_cli_train_tdmpc2_passes_its_settings(tmp_path):
                                    "--no-tensorboard"])
     assert res.exit_code == 0, res.output
     config = json.loads((run / "config.json").read_text())
-    assert config["algo"] == "tdmpc2" and config["tdmpc2"]["execute"] == "mean"
-    assert config["tdmpc2"]["tau"] == 0.02
-    assert config["tdmpc2"]["steps"] == 40 and config["tdmpc2"]["seed_steps"] == 20
+    assert config["algo"] == "tdmpc2" and config["config"]["execute"] == "mean"
+    assert config["config"]["tau"] == 0.02
+    assert config["config"]["steps"] == 40 and config["config"]["seed_steps"] == 20
 
 
 def test_action_repeat_builds_the_dmc_env_and_counts_its_steps(tmp_path):
@@ -338,7 +338,7 @@ def test_cli_train_tdmpc2_action_repeat(tmp_path):
     res = CliRunner().invoke(cli, ["train", "tdmpc2", "--env", "dmc:reacher-easy", "--preset", "debug", "--steps", "40",
                                    "--seed-steps", "5", "--action-repeat", "4", "--out", str(run), "--no-tensorboard"])
     assert res.exit_code == 0, res.output
-    assert json.loads((run / "config.json").read_text())["tdmpc2"]["action_repeat"] == 4
+    assert json.loads((run / "config.json").read_text())["config"]["action_repeat"] == 4
     bad = CliRunner().invoke(cli, ["train", "tdmpc2", "--env", "cartpole-balance", "--preset", "debug", "--steps", "40",
                                    "--action-repeat", "4", "--out", str(tmp_path / "bad"), "--no-tensorboard"])
     assert bad.exit_code == 2 and "action_repeat is a setting of the dmc" in bad.output
@@ -391,7 +391,7 @@ def test_cli_train_tdmpc2_set_reaches_the_config_and_names_its_errors(tmp_path):
     run = tmp_path / "run"
     res = CliRunner().invoke(cli, [*base, "--out", str(run), "--set", "lr=1e-3", "--set", "std_min_start=0.5"])
     assert res.exit_code == 0, res.output
-    config = json.loads((run / "config.json").read_text())["tdmpc2"]
+    config = json.loads((run / "config.json").read_text())["config"]
     assert (config["lr"], config["std_min_start"]) == (1e-3, 0.5)
     for args, message in [(["--set", "lr"], "--set expects NAME=VALUE"),
                           (["--set", "lrr=1e-3"], "unknown TD-MPC2 settings"),

@@ -49,7 +49,7 @@ def test_rescore_continues_the_runs_evaluation_seeds(bench, tmp_path):
     # the same as evaluating the run's three episodes at its end
     from recede.algos import TDMPC2
 
-    assert TDMPC2.load(agent_dir).evaluate(3, seed=bench.EVAL_SEED) == out["final_eval_returns"]
+    assert TDMPC2.load(agent_dir).evaluate_returns(3, seed=bench.EVAL_SEED) == out["final_eval_returns"]
     with pytest.raises(SystemExit, match="must exceed the 3 episodes"):
         bench.rescore(str(agent_dir), 3, 1)
 

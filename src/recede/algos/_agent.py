@@ -97,10 +97,8 @@ class Agent(abc.ABC):
     def make_env(self, *, render_mode: str | None = None) -> Any:
         """A fresh env of the task with the run's own settings (action repeat, time limit)."""
 
-    @property
-    def episode_limit(self) -> int:
-        """Agent steps after which an episode is cut (the run's time limit)."""
-        return 1000
+    #: agent steps after which an episode is cut (the run's time limit); recipes set their own
+    episode_limit: int = 1000
 
     @abc.abstractmethod
     def reset(self, seed: int | None = None) -> None:
@@ -126,12 +124,13 @@ class Agent(abc.ABC):
             run.close()
 
     def evaluate(self, episodes: int = 5, *, seed: int = 12_345, video: str | os.PathLike | None = None,
-                 max_steps: int | None = None, callback: Callable[[int, int, float], None] | None = None
-                 ) -> EvalResult:
+                 max_steps: int | None = None, callback: Callable[[int, int, float], None] | None = None,
+                 **act_kwargs: Any) -> EvalResult:
         """``episodes`` noise-free episodes on fresh envs of the task (reset seeds ``seed + i``).
 
         ``video``: write the first episode's frames there as a GIF. ``max_steps`` cuts episodes shorter than
-        the run's limit. ``callback(episode, t, return_so_far)`` is called after every step.
+        the run's limit. ``callback(episode, t, return_so_far)`` is called after every step; ``act_kwargs``
+        go to :meth:`act` (a recipe's own options, e.g. TD-MPC2's ``explore``).
         """
         from recede.algos._video import save_gif
 
@@ -147,7 +146,7 @@ class Agent(abc.ABC):
             if video and ep == 0:
                 frames.append(env.render())
             while not done and t < limit:
-                obs, r, term, trunc, info = env.step(self.act(obs, action_mask=info.get("action_mask")))
+                obs, r, term, trunc, info = env.step(self.act(obs, action_mask=info.get("action_mask"), **act_kwargs))
                 total, t, done = total + float(r), t + 1, bool(term or trunc)
                 if video and ep == 0:
                     frames.append(env.render())

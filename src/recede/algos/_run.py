@@ -23,9 +23,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from recede._io import atomic_write_json, atomic_write_text, load_checkpoint, read_json, save_checkpoint
+import torch
 
-__all__ = ["RunDir", "register_recipe", "load_agent", "recipe_names"]
+from recede._io import atomic_write_json, atomic_write_text, load_checkpoint, read_json, save_checkpoint
+from recede.algos._config import RecipeConfig, ResumeError, resume_config
+
+__all__ = ["RunDir", "register_recipe", "load_agent", "recipe_names", "open_run", "saved_config",
+           "optimizer_tensors", "restore_optimizer"]
 
 CONFIG = "config.json"
 METRICS = "metrics.csv"
@@ -54,6 +58,7 @@ class RunDir:
         for sub in ("checkpoints", "replay", "plots"):
             (self.path / sub).mkdir(exist_ok=True)
         self.rows: list[dict[str, Any]] = []
+        self.meta: dict[str, Any] = {}
         self._tb_enabled = tensorboard
         self._tb: Any = None
 
@@ -72,7 +77,8 @@ class RunDir:
 
     # ------------------------------------------------------------------------------------ config
     def write_config(self, config: dict[str, Any]) -> None:
-        atomic_write_json(self.path / CONFIG, config)
+        """Write ``config.json`` (with the run's ``meta``, e.g. the preset it was started from)."""
+        atomic_write_json(self.path / CONFIG, {**config, **getattr(self, "meta", {})})
 
     def read_config(self) -> dict[str, Any]:
         return read_json(self.path / CONFIG)
@@ -131,6 +137,66 @@ class RunDir:
     def load_checkpoint(self) -> tuple[dict[str, Any], dict[str, Any]]:
         tensors, state = load_checkpoint(self.checkpoint_dir)
         return tensors, state
+
+
+# ---------------------------------------------------------------------------------------- opening a run
+def saved_config(path: str | os.PathLike, algo: str, config_cls: type[RecipeConfig]) -> RecipeConfig:
+    """The recipe config stored in run directory ``path`` (``config.json``), checked to be ``algo``'s."""
+    saved = read_json(Path(path) / CONFIG)
+    if saved.get("algo") != algo:
+        raise ValueError(f"--resume: {path} is a {saved.get('algo')!r} run, not a {algo!r} run")
+    return config_cls.from_dict(saved.get("config", saved.get(algo)))
+
+
+def open_run(run_dir: str | os.PathLike | None, *, algo: str, config_cls: type[RecipeConfig],
+             config: RecipeConfig | None, changes: dict[str, Any], resume: bool, tensorboard: bool,
+             preset: str | None = None) -> tuple[RunDir | None, RecipeConfig | None]:
+    """Open a recipe's run directory and settle its config, the same way for every recipe.
+
+    A new run: ``config`` with ``changes`` applied (``config`` may be ``None``: the recipe picks its preset).
+    A resumed run: the saved config, with what the caller gave (``changes``, and every field of ``config``
+    when one is passed) applied when it is a budget and refused (:class:`ResumeError`) when it differs
+    otherwise; the applied budgets are written back to ``config.json``. ``preset`` is recorded on a new run
+    and must match on a resumed one.
+    """
+    if run_dir is None:
+        if resume:
+            raise ValueError("resume=True needs a run_dir to resume")
+        return None, (config.replace(**changes) if config is not None and changes else config)
+    run = RunDir(run_dir, resume=resume, tensorboard=tensorboard)
+    if not resume:
+        run.meta = {"preset": preset} if preset is not None else {}
+        return run, (config.replace(**changes) if config is not None and changes else config)
+    stored = run.read_config()
+    saved = saved_config(run.path, algo, config_cls)
+    if preset is not None and stored.get("preset") is not None and preset != stored["preset"]:
+        raise ResumeError("preset", stored["preset"], preset, saved.RESUMABLE)
+    given = {**(config.to_dict() if config is not None else {}), **changes}
+    resolved = resume_config(saved, given)
+    run.meta = {"preset": stored["preset"]} if stored.get("preset") is not None else {}
+    if resolved != saved:
+        run.write_config({**stored, "config": resolved.to_dict()})
+    return run, resolved
+
+
+# ---------------------------------------------------------------------------------------- optimisers
+def optimizer_tensors(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """An optimiser's state as safetensors-ready tensors ``{prefix.i.name}`` and JSON metadata."""
+    sd = opt.state_dict()
+    tensors, meta = {}, {"param_groups": sd["param_groups"], "state": {}}
+    for idx, st in sd["state"].items():
+        meta["state"][str(idx)] = []
+        for k, v in st.items():
+            tensors[f"{prefix}.{idx}.{k}"] = torch.as_tensor(v)
+            meta["state"][str(idx)].append(k)
+    return tensors, meta
+
+
+def restore_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    """Load what :func:`optimizer_tensors` wrote back into ``opt``."""
+    state = {int(i): {k: tensors[f"{prefix}.{i}.{k}"] for k in keys} for i, keys in meta["state"].items()}
+    groups = [{k: (tuple(v) if k == "betas" else v) for k, v in g.items()} for g in meta["param_groups"]]
+    opt.load_state_dict({"state": state, "param_groups": groups})
 
 
 # ---------------------------------------------------------------------------------------- recipes

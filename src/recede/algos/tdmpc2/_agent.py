@@ -37,7 +37,8 @@ import numpy as np
 import torch
 
 from recede._io import load_checkpoint, save_checkpoint
-from recede.algos._run import RunDir, register_recipe
+from recede.algos._agent import Agent, check_finite_losses
+from recede.algos._run import open_run, optimizer_tensors, register_recipe, restore_optimizer
 from recede.algos.tdmpc2._config import TDMPC2Config, _make_env, heuristic_discount, tdmpc2_planner, tdmpc2_preset
 from recede.algos.tdmpc2._losses import RunningScale, policy_loss, tdmpc2_losses
 from recede.control import MPC
@@ -48,23 +49,7 @@ __all__ = ["TDMPC2", "summary"]
 
 
 # ------------------------------------------------------------------------------------------------ agent
-def _flatten_optimizer(prefix: str, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    sd = opt.state_dict()
-    tensors, meta = {}, {"param_groups": sd["param_groups"], "state": {}}
-    for idx, st in sd["state"].items():
-        meta["state"][str(idx)] = []
-        for k, v in st.items():
-            tensors[f"{prefix}.{idx}.{k}"] = torch.as_tensor(v)
-            meta["state"][str(idx)].append(k)
-    return tensors, meta
-
-
-def _restore_optimizer(prefix: str, opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
-    state = {int(i): {k: tensors[f"{prefix}.{i}.{k}"] for k in keys} for i, keys in meta["state"].items()}
-    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
-
-
-class TDMPC2:
+class TDMPC2(Agent):
     """The TD-MPC2 agent and its training loop (``TDMPC2("dmc:cartpole-balance").learn()``).
 
     Args:
@@ -77,28 +62,25 @@ class TDMPC2:
         **overrides: settings replacing the config's.
     """
 
-    def __init__(self, env: str | Any, *, config: TDMPC2Config | None = None, run_dir: str | os.PathLike | None = None,
-                 resume: bool = False, tensorboard: bool = True, device: torch.device | str = "cpu",
-                 **overrides: Any) -> None:
-        if isinstance(env, str):
-            env_name, self.env = env, None
-        else:
-            env_name = getattr(getattr(env, "spec", None), "id", None) or (config.env if config else None)
+    algo = "tdmpc2"
+
+    def __init__(self, env: str | Any | None = None, *, config: TDMPC2Config | None = None,
+                 run_dir: str | os.PathLike | None = None, resume: bool = False, tensorboard: bool = True,
+                 device: torch.device | str = "cpu", preset: str | None = None, **overrides: Any) -> None:
+        self.env = None if env is None or isinstance(env, str) else env
+        env_name = env if isinstance(env, str) else getattr(getattr(env, "spec", None), "id", None)
+        if env_name is not None:
+            overrides = {"env": env_name, **overrides}
+        elif env is not None and config is None:
+            raise ValueError("TDMPC2: pass a recede.envs name, or a config naming the env")
+        if config is None and not resume:
             if env_name is None:
-                raise ValueError("TDMPC2: pass a recede.envs name, or a config naming the env")
-            self.env = env
-        self.run: RunDir | None = None
-        if run_dir is not None:
-            self.run = RunDir(run_dir, resume=resume, tensorboard=tensorboard)
-            if resume:
-                saved = self.run.read_config()
-                if saved.get("algo") != "tdmpc2":
-                    raise ValueError(f"--resume: {run_dir} is a {saved.get('algo')!r} run, not a TD-MPC2 run")
-                config = TDMPC2Config(**saved["tdmpc2"])
-        config = config or tdmpc2_preset(env_name)
-        if config.env != env_name:
-            config = config.replace(env=env_name)
-        self.config = c = config.replace(**overrides) if overrides else config
+                raise ValueError("TDMPC2: pass a recede.envs name (env=...) or a config")
+            config = tdmpc2_preset(env_name)
+        self.run, config = open_run(run_dir, algo=self.algo, config_cls=TDMPC2Config, config=config,
+                                    changes=overrides, resume=resume, tensorboard=tensorboard, preset=preset)
+        self.config = c = config
+        env_name = c.env
         if self.env is None:
             self.env = _make_env(env_name, c.action_repeat)
         self.device = torch.device(device)
@@ -130,6 +112,8 @@ class TDMPC2:
         self.pi_optim = torch.optim.Adam(self.model.policy_parameters(), lr=c.lr, eps=1e-5)
         self.scale = RunningScale(c.tau, device=self.device)
         self.updates = 0
+        self.nonfinite = 0  # rollouts with a non-finite return in every search so far
+        self._final_eval_at = -1  # env steps at which the final evaluation ran (-1: not yet)
         self._env_steps_at_load = 0  # a loaded agent holds no replay data: its schedules continue from here
         self._gen = torch.Generator(device=self.device)
         self._gen.manual_seed(c.seed + 17)
@@ -141,7 +125,7 @@ class TDMPC2:
             if resume:
                 self._restore_run()
             else:
-                self.run.write_config({"algo": "tdmpc2", "env": env_name, "tdmpc2": c.to_dict(),
+                self.run.write_config({"algo": "tdmpc2", "env": env_name, "config": c.to_dict(),
                                        "model": self.model_config.to_dict(), "discount": self.discount,
                                        "seed_steps": self.seed_steps, "device": str(self.device)})
         self.reset()
@@ -165,14 +149,24 @@ class TDMPC2:
         done = min(1.0, max(self.env_steps, self._env_steps_at_load) / c.std_min_decay_steps)
         return (1.0 - done) * c.std_min_start + done * c.std_min
 
+    def make_env(self, *, render_mode: str | None = None) -> Any:
+        """A fresh env of the run's task with its action repeat (``render_mode="rgb_array"`` for frames)."""
+        kwargs = {} if render_mode is None else {"render_mode": render_mode}
+        return _make_env(self.config.env, self.config.action_repeat, **kwargs)
+
     @torch.no_grad()
-    def act(self, obs: Any, *, explore: bool = False) -> np.ndarray:
-        """The MPC action ``[A]`` for one observation (``explore``: plus the planner's std times noise)."""
+    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False) -> np.ndarray:
+        """The MPC action ``[A]`` for one observation ``[S]``, ``[B, A]`` for a batch ``[B, S]`` (the warm start
+        carries over between calls); ``explore``: plus the planner's std times Gaussian noise.
+        ``action_mask`` is for discrete tasks and is ignored."""
         self.planner.std_min = self.std_floor()
-        result = self.mpc.plan(np.asarray(obs, dtype=np.float32))
-        action = result.action[0]
+        x = np.asarray(obs, dtype=np.float32)
+        result = self.mpc.plan(x)
+        self.nonfinite += int(result.nonfinite.sum())
+        single = x.ndim == 1
+        action = result.action[0] if single else result.action
         if explore:
-            std = result.plan.state.std[0, 0]
+            std = result.plan.state.std[0, 0] if single else result.plan.state.std[:, 0]
             noise = torch.randn(action.shape, generator=self._noise, device=action.device, dtype=action.dtype)
             action = (action + std * noise).clamp(-1, 1)
         return action.cpu().numpy().astype(np.float32)
@@ -215,6 +209,7 @@ class TDMPC2:
                                       consistency_coef=c.consistency_coef, reward_coef=c.reward_coef,
                                       value_coef=c.value_coef, termination_coef=c.termination_coef,
                                       generator=self._gen)
+        check_finite_losses("TD-MPC2", self.updates, {**info, "model loss": loss})
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(m.encoder_parameters() + m.model_parameters(), c.grad_clip_norm)
@@ -225,6 +220,7 @@ class TDMPC2:
         try:
             pi_loss, pi_info = policy_loss(m, zs.detach(), self.scale, rho=c.rho, entropy_coef=c.entropy_coef,
                                            generator=self._gen)
+            check_finite_losses("TD-MPC2", self.updates, {"policy loss": pi_loss})
             self.pi_optim.zero_grad(set_to_none=True)
             pi_loss.backward()
             torch.nn.utils.clip_grad_norm_(m.policy_parameters(), c.grad_clip_norm)
@@ -256,7 +252,7 @@ class TDMPC2:
             if c.eval_every and (self.env_steps // c.eval_every) > getattr(self, "_evals_done", 0) and \
                     self.updates > 0:
                 self._evals_done = self.env_steps // c.eval_every
-                ev = self.evaluate(c.eval_episodes)
+                ev = self.evaluate_returns(c.eval_episodes)
                 erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(ev)), length=0,
                             env_steps=self.env_steps, agent_steps=self.agent_steps)
                 self._log(erow)
@@ -265,7 +261,23 @@ class TDMPC2:
             if self.run is not None and (self._episodes_done() % c.checkpoint_every == 0 or self.env_steps >= steps):
                 self._checkpoint()
                 self._plot()
+        if self.env_steps >= self.config.steps and self.config.final_eval_episodes and \
+                self._final_eval_at != self.env_steps:
+            self._final_evaluation(callback)
         return self.metrics
+
+    def _final_evaluation(self, callback: Callable[[dict[str, Any]], None] | None) -> None:
+        """The evaluation that ends training (``final_eval_episodes`` noise-free episodes), logged as an eval row."""
+        n = self.config.final_eval_episodes
+        rets = self.evaluate_returns(n)
+        erow = dict(episode=max(self._episodes_done() - 1, 0), kind="eval", ret=float(np.mean(rets)), length=0,
+                    env_steps=self.env_steps, agent_steps=self.agent_steps, eval_episodes=n, final=True)
+        self._final_eval_at = self.env_steps
+        self._log(erow)
+        if self.run is not None:
+            self._checkpoint()
+        if callback is not None:
+            callback({"event": "eval", **erow})
 
     def _log(self, row: dict[str, Any]) -> None:
         if self.run is not None:
@@ -292,6 +304,7 @@ class TDMPC2:
         total, t, done = 0.0, 0, False
         start = time.perf_counter()
         plan_s = update_s = 0.0
+        nonfinite0 = self.nonfinite
         losses: dict[str, list[float]] = {}
         while not done and t < self.episode_limit:
             in_seed = self.agent_steps + t < self.seed_steps
@@ -329,7 +342,7 @@ class TDMPC2:
         writer.finish()
         wall = time.perf_counter() - start
         row = dict(episode=index, kind=kind, ret=total, length=t, env_steps=self.env_steps,
-                   agent_steps=self.agent_steps, updates=self.updates,
+                   agent_steps=self.agent_steps, updates=self.updates, nonfinite=self.nonfinite - nonfinite0,
                    plan_ms=1000 * plan_s / t if kind == "mpc" and t else float("nan"),
                    update_ms=1000 * update_s / max(len(losses.get("loss", [])), 1) if losses else float("nan"),
                    agent_steps_per_s=t / wall if wall > 0 else float("nan"), episode_s=wall)
@@ -339,24 +352,9 @@ class TDMPC2:
     def _trainable(self) -> bool:
         return any(len(e) >= self.config.horizon for e in self.buffer)
 
-    @torch.no_grad()
-    def evaluate(self, episodes: int = 1, *, seed: int = 1_000_000, explore: bool = False) -> list[float]:
-        """Returns of ``episodes`` MPC episodes on a fresh copy of the env (seeds ``seed + i``); noise-free
-        unless ``explore`` (then with the training's exploration noise)."""
-        rets = []
-        env = _make_env(self.config.env, self.config.action_repeat) if isinstance(self.config.env, str) else self.env
-        for i in range(episodes):
-            obs, _ = env.reset(seed=seed + i)
-            self.reset(seed + i)
-            total, t, done = 0.0, 0, False
-            while not done and t < self.episode_limit:
-                obs, r, term, trunc, _ = env.step(self.act(obs, explore=explore))
-                total += float(r)
-                t += 1
-                done = term or trunc
-            rets.append(total)
-        self.reset()
-        return rets
+    def evaluate_returns(self, episodes: int = 1, *, seed: int = 1_000_000, explore: bool = False) -> list[float]:
+        """Returns of ``episodes`` MPC episodes on a fresh env (seeds ``seed + i``): the training's evaluations."""
+        return list(self.evaluate(episodes, seed=seed, explore=explore).returns)
 
     # ------------------------------------------------------------------------------------ persistence
     def _tensors_and_state(self, with_optim: bool) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
@@ -367,11 +365,12 @@ class TDMPC2:
                                  "q_scale": float(self.scale.value), "discount": self.discount}
         if with_optim:
             for prefix, opt in (("optim", self.optim), ("pi_optim", self.pi_optim)):
-                t, meta = _flatten_optimizer(prefix, opt)
+                t, meta = optimizer_tensors(prefix, opt)
                 tensors.update(t)
                 state[prefix] = meta
             tensors["rng.gen"] = self._gen.get_state()
             state["evals_done"] = getattr(self, "_evals_done", 0)
+            state["final_eval_at"] = self._final_eval_at
         return tensors, state
 
     def _checkpoint(self) -> None:
@@ -385,10 +384,11 @@ class TDMPC2:
         self._env_steps_at_load = int(state.get("env_steps", 0))
         self.scale.value.fill_(float(state.get("q_scale", 1.0)))
         if with_optim and "optim" in state:
-            _restore_optimizer("optim", self.optim, tensors, state["optim"])
-            _restore_optimizer("pi_optim", self.pi_optim, tensors, state["pi_optim"])
+            restore_optimizer("optim", self.optim, tensors, state["optim"])
+            restore_optimizer("pi_optim", self.pi_optim, tensors, state["pi_optim"])
             self._gen.set_state(tensors["rng.gen"].to(torch.uint8).cpu())
             self._evals_done = int(state.get("evals_done", 0))
+            self._final_eval_at = int(state.get("final_eval_at", -1))
 
     def _restore_run(self) -> None:
         assert self.run is not None
@@ -423,15 +423,12 @@ class TDMPC2:
         tensors, state = load_checkpoint(path)
         if state.get("algo") != "tdmpc2":
             raise ValueError(f"{path} is not a TD-MPC2 checkpoint (algo={state.get('algo')!r})")
-        config = TDMPC2Config(**state["config"])
+        config = TDMPC2Config.from_dict(state["config"])
         agent = cls(env if env is not None else config.env, config=config, device=device)
         agent._load_tensors(tensors, state, with_optim=False)
         agent.reset()
         return agent
 
-    def close(self) -> None:
-        if self.run is not None:
-            self.run.close()
 
 
 def _load_run(path: str | os.PathLike, **kwargs: Any) -> TDMPC2:

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
+from recede.algos._config import RecipeConfig
 from recede.envs import make as make_env
 from recede.models._tdmpc2 import TDMPC2_SIZES
 from recede.planners import MPPI
@@ -14,7 +14,7 @@ __all__ = ["TDMPC2Config", "TDMPC2_PRESETS", "tdmpc2_preset", "tdmpc2_planner", 
 
 
 @dataclass(frozen=True)
-class TDMPC2Config:
+class TDMPC2Config(RecipeConfig):
     """Every setting of a TD-MPC2 run (kept in the run's ``config.json``); defaults are the paper's.
 
     Attributes:
@@ -58,7 +58,9 @@ class TDMPC2Config:
             with the mean, 872 / 838 with sampled elites on the same two seeds).
         explore: add ``std``-scaled Gaussian noise to executed actions while training.
         eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
-        eval_episodes: episodes per evaluation.
+        eval_episodes: episodes per periodic evaluation.
+        final_eval_episodes: noise-free episodes of the evaluation that ends training (the figure a run reports:
+            TD-MPC2's protocol is 10; 0: none).
         compile: ``torch.compile`` the planning rollout and the update (GPU; the first calls pay compile time).
         checkpoint_every: write ``checkpoints/latest`` every this many episodes (1: after each).
     """
@@ -97,18 +99,21 @@ class TDMPC2Config:
     explore: bool = True
     eval_every: int = 0
     eval_episodes: int = 1
+    final_eval_episodes: int = 10
     compile: bool = False
     checkpoint_every: int = 1
 
-    def __post_init__(self) -> None:
-        self._check_types()
+    RECIPE: ClassVar[str] = "TD-MPC2"
+    RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
+                                            "checkpoint_every")
+
+    def validate(self) -> None:
         if self.size not in TDMPC2_SIZES:
             raise ValueError(f"size must be one of {', '.join(TDMPC2_SIZES)}, got {self.size!r}")
-        for name in ("steps", "batch_size", "horizon", "samples", "elites", "iterations", "checkpoint_every",
-                     "eval_episodes", "std_min_decay_steps"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        self.check_positive_ints(self, "steps", "batch_size", "horizon", "samples", "elites", "iterations",
+                                 "checkpoint_every", "eval_episodes", "std_min_decay_steps")
+        if not isinstance(self.final_eval_episodes, int) or self.final_eval_episodes < 0:
+            raise ValueError(f"final_eval_episodes must be an int >= 0, got {self.final_eval_episodes!r}")
         if self.action_repeat is not None and (not isinstance(self.action_repeat, int)
                                                or isinstance(self.action_repeat, bool) or self.action_repeat < 1):
             raise ValueError(f"action_repeat must be None or an int >= 1, got {self.action_repeat!r}")
@@ -126,31 +131,6 @@ class TDMPC2Config:
         if self.execute not in ("sample", "mean"):
             raise ValueError(f"execute must be 'sample' or 'mean', got {self.execute!r}")
 
-    def _check_types(self) -> None:
-        """Each setting has its annotated type (``int`` also for a ``float``, stored as float)."""
-        kinds = {"int": int, "float": float, "bool": bool, "str": str}
-        for f in dataclasses.fields(self):
-            kind, _, optional = str(f.type).partition(" | ")
-            v = getattr(self, f.name)
-            if v is None and optional == "None":
-                continue
-            ok = isinstance(v, kinds[kind]) and not (kind != "bool" and isinstance(v, bool))
-            if kind == "float" and isinstance(v, int) and not isinstance(v, bool):
-                object.__setattr__(self, f.name, float(v))
-                ok = True
-            if not ok:
-                raise ValueError(f"{f.name} must be {'None or ' if optional else ''}{'an' if kind == 'int' else 'a'} "
-                                 f"{kind}, got {v!r}")
-
-    def replace(self, **changes: Any) -> TDMPC2Config:
-        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
-        if unknown:
-            raise ValueError(f"unknown TD-MPC2 settings {sorted(unknown)}; valid: "
-                             f"{', '.join(f.name for f in dataclasses.fields(self))}")
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 # "small" is sized for 2 CPU cores and 20k env steps (benchmarks/tdmpc2.py): a smaller model and faster
@@ -159,7 +139,7 @@ TDMPC2_PRESETS: dict[str, dict[str, Any]] = {
     "default": dict(size="default"),
     "small": dict(size="small", steps=20_000, tau=0.05),
     "debug": dict(size="debug", steps=400, seed_steps=60, batch_size=16, samples=32, policy_samples=4, elites=8,
-                  iterations=2, max_episode_steps=50),
+                  iterations=2, max_episode_steps=50, final_eval_episodes=1),
 }
 
 
@@ -180,13 +160,13 @@ def tdmpc2_planner(config: TDMPC2Config, action_dim: int) -> MPPI:
                 execute=c.execute, seed=c.seed)
 
 
-def _make_env(name: str, action_repeat: int | None) -> Any:
-    """``recede.envs.make(name)``, with ``action_repeat`` passed on when set (``dmc:*`` tasks only)."""
+def _make_env(name: str, action_repeat: int | None, **kwargs: Any) -> Any:
+    """``recede.envs.make(name, **kwargs)``, with ``action_repeat`` passed on when set (``dmc:*`` tasks only)."""
     if action_repeat is None:
-        return make_env(name)
+        return make_env(name, **kwargs)
     if not name.startswith("dmc:"):
         raise ValueError(f"action_repeat is a setting of the dmc:* tasks; {name!r} has none (leave it None)")
-    return make_env(name, action_repeat=action_repeat)
+    return make_env(name, action_repeat=action_repeat, **kwargs)
 
 
 def heuristic_discount(episode_length: int, *, denom: float = 5.0, low: float = 0.95, high: float = 0.995) -> float:
