@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -65,6 +65,16 @@ class FitReport:
     @property
     def final_holdout_mse(self) -> float:
         return self.holdout_mse[-1] if self.holdout_mse else float("nan")
+
+
+class _FitData(NamedTuple):
+    """The normalised splits :meth:`EnsembleModel.fit` trains on: ``train_x [M_t, in]``, ``train_y [M_t, out]``
+    and, repeated for each of the ``E`` members, the held-out ``hold_x [E, M_h, in]``, ``hold_y [E, M_h, out]``."""
+
+    train_x: torch.Tensor
+    train_y: torch.Tensor
+    hold_x: torch.Tensor
+    hold_y: torch.Tensor
 
 
 def _pets_decays(n_layers: int) -> list[float]:
@@ -357,6 +367,44 @@ class EnsembleModel(WorldModel):
         short epochs), or at ``max_epochs`` / ``max_steps``. The ``K`` members with the
         lowest held-out MSE become the elites. Warm-starts from the current weights.
         """
+        x, y = self._fit_pairs(obs, action, next_obs, reward)
+        gen = torch.Generator(device=x.device).manual_seed(int(seed))
+        data = self._split(x, y, holdout=holdout, max_holdout=max_holdout, gen=gen)
+        mt, e, n_hold = data.train_x.shape[0], self.members, data.hold_x.shape[1]
+        if bootstrap:
+            sample = torch.randint(0, mt, (e, mt), generator=gen, device=x.device)
+        else:
+            sample = torch.arange(mt, device=x.device).expand(e, mt)
+        opt = self._optimizer(lr)
+        params = [*self.weights, *self.biases]
+        best = [p.detach().clone() for p in params]
+        best_score = self._holdout_mse(data) if n_hold > 0 else torch.full((e,), float("inf"), device=x.device)
+        losses, hold_curve = [], []
+        stale, steps, epoch = 0, 0, 0
+        done = False
+        while (epoch < max_epochs or steps < min_steps) and not done:
+            loss, taken = self._train_epoch(opt, data, sample, batch_size=min(batch_size, mt), gen=gen,
+                                            max_steps=None if max_steps is None else max_steps - steps)
+            steps += taken
+            done = max_steps is not None and steps >= max_steps
+            epoch += 1
+            losses.append(loss)
+            if n_hold > 0:
+                best_score, improved = self._keep_best(params, best, best_score, self._holdout_mse(data))
+                stale = 0 if improved else stale + 1
+                hold_curve.append(float(best_score.sort().values[: self.num_elites].mean()))
+            if callback is not None:
+                callback(epoch, {"loss": losses[-1], "holdout_mse": hold_curve[-1] if hold_curve else float("nan")})
+            if n_hold > 0 and stale >= patience and steps >= min_steps:
+                break
+        final = self._restore_best(params, best, data)
+        return FitReport(epochs=epoch, steps=steps, train_loss=losses, holdout_mse=hold_curve,
+                         holdout_mse_members=[float(v) for v in final], elites=self.elite_idx.tolist(),
+                         train_size=mt, holdout_size=n_hold)
+
+    def _fit_pairs(self, obs: Any, action: Any, next_obs: Any, reward: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checked training pairs from ``obs [M, S]``, ``action [M, A]``, ``next_obs [M, S]``, ``reward [M]``:
+        inputs ``x [M, S + A]`` and targets ``y [M, out]`` (the change of state, then the reward if learned)."""
         dev = self.in_mean.device
         as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
         o, a, o2 = as_t(obs), as_t(action), as_t(next_obs)
@@ -375,11 +423,16 @@ class EnsembleModel(WorldModel):
             if r.shape[0] != o.shape[0]:
                 raise ValueError(f"fit: reward must have shape [M] = [{o.shape[0]}], got {tuple(r.shape)}")
             y = torch.cat([y, r], dim=1)
+        if x.shape[0] < 2:
+            raise ValueError(f"fit needs at least 2 transitions, got {x.shape[0]}")
+        return x, y
+
+    def _split(self, x: torch.Tensor, y: torch.Tensor, *, holdout: float, max_holdout: int,
+               gen: torch.Generator) -> _FitData:
+        """Hold out a random part of ``x [M, in]``, ``y [M, out]``, fit the normalisers on the rest and
+        normalise both parts (see :class:`_FitData` for the shapes)."""
         m = x.shape[0]
-        if m < 2:
-            raise ValueError(f"fit needs at least 2 transitions, got {m}")
-        gen = torch.Generator(device=dev).manual_seed(int(seed))
-        perm = torch.randperm(m, generator=gen, device=dev)
+        perm = torch.randperm(m, generator=gen, device=x.device)
         n_hold = min(int(holdout * m), max_holdout, m - 1) if holdout > 0 else 0
         hold, train = perm[:n_hold], perm[n_hold:]
         xt, yt, xh, yh = x[train], y[train], x[hold], y[hold]
@@ -388,84 +441,76 @@ class EnsembleModel(WorldModel):
             self.in_std.copy_(_safe_std(xt))
             self.out_mean.copy_(yt.mean(0))
             self.out_std.copy_(_safe_std(yt))
-        xt_n = (xt - self.in_mean) / self.in_std
-        yt_n = (yt - self.out_mean) / self.out_std
-        xh_n = ((xh - self.in_mean) / self.in_std).expand(self.members, -1, -1)
-        yh_n = ((yh - self.out_mean) / self.out_std).expand(self.members, -1, -1)
-        mt, e = xt.shape[0], self.members
-        if bootstrap:
-            sample = torch.randint(0, mt, (e, mt), generator=gen, device=dev)
-        else:
-            sample = torch.arange(mt, device=dev).expand(e, mt)
+        return _FitData(
+            train_x=(xt - self.in_mean) / self.in_std,
+            train_y=(yt - self.out_mean) / self.out_std,
+            hold_x=((xh - self.in_mean) / self.in_std).expand(self.members, -1, -1),
+            hold_y=((yh - self.out_mean) / self.out_std).expand(self.members, -1, -1),
+        )
 
+    def _optimizer(self, lr: float) -> torch.optim.Adam:
+        """Adam with each layer's L2 (``weight_decays``, input to output) and none on the log-variance bounds."""
         groups = [{"params": [w, b], "weight_decay": d}
                   for w, b, d in zip(self.weights, self.biases, self.weight_decays, strict=True)]
         groups.append({"params": [self.max_logvar, self.min_logvar], "weight_decay": 0.0})
-        opt = torch.optim.Adam(groups, lr=lr)
-        params = [*self.weights, *self.biases]
-        best = [p.detach().clone() for p in params]
+        return torch.optim.Adam(groups, lr=lr)
 
-        def holdout_mse() -> torch.Tensor:
-            if n_hold == 0:
-                return torch.full((e,), float("nan"), device=dev)
-            with torch.no_grad():
-                mean, _ = self._net(xh_n, None)
-                return ((mean - yh_n) ** 2).mean(dim=(1, 2))
+    @torch.no_grad()
+    def _holdout_mse(self, data: _FitData) -> torch.Tensor:
+        """``[E]``: each member's mean squared error on the held-out split (normalised; NaN if it is empty)."""
+        if data.hold_x.shape[1] == 0:
+            return torch.full((self.members,), float("nan"), device=data.hold_x.device)
+        mean, _ = self._net(data.hold_x, None)
+        return ((mean - data.hold_y) ** 2).mean(dim=(1, 2))
 
-        best_score = holdout_mse()
-        if n_hold == 0:
-            best_score = torch.full((e,), float("inf"), device=dev)
-        losses, hold_curve = [], []
-        stale, steps, epoch = 0, 0, 0
-        bs = min(batch_size, mt)
-        done = False
-        while (epoch < max_epochs or steps < min_steps) and not done:
-            order = torch.argsort(torch.rand(e, mt, generator=gen, device=dev), dim=1)
-            idx_all = torch.gather(sample, 1, order)
-            total, count = 0.0, 0
-            for start in range(0, mt, bs):
-                idx = idx_all[:, start:start + bs]
-                if idx.shape[1] < max(2, bs // 4) and count > 0:
-                    break  # a ragged last batch adds noise but little information
-                loss = self._loss(xt_n[idx], yt_n[idx])
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                total += float(loss.detach()) / e
-                count += 1
-                steps += 1
-                if max_steps is not None and steps >= max_steps:
-                    done = True
-                    break
-            epoch += 1
-            losses.append(total / max(count, 1))
-            score = holdout_mse()
-            if n_hold > 0:
-                improved = (best_score - score) / best_score.abs().clamp_min(1e-12) > 0.01
-                with torch.no_grad():
-                    for p, bp in zip(params, best, strict=True):
-                        bp[improved] = p.detach()[improved]
-                best_score = torch.where(improved, score, best_score)
-                stale = 0 if bool(improved.any()) else stale + 1
-                elite_score = best_score.sort().values[: self.num_elites].mean()
-                hold_curve.append(float(elite_score))
-            if callback is not None:
-                callback(epoch, {"loss": losses[-1], "holdout_mse": hold_curve[-1] if hold_curve else float("nan")})
-            if n_hold > 0 and stale >= patience and steps >= min_steps:
+    def _train_epoch(self, opt: torch.optim.Optimizer, data: _FitData, sample: torch.Tensor, *, batch_size: int,
+                     gen: torch.Generator, max_steps: int | None) -> tuple[float, int]:
+        """One pass over every member's resample ``sample [E, M_t]`` (rows of the training split) in shuffled
+        mini-batches ``[E, batch_size]``, ending early after ``max_steps`` gradient steps (None: no limit).
+
+        Returns the mean per-member loss over the steps and the number of steps taken.
+        """
+        e, mt = sample.shape
+        order = torch.argsort(torch.rand(e, mt, generator=gen, device=sample.device), dim=1)
+        idx_all = torch.gather(sample, 1, order)
+        total, count = 0.0, 0
+        for start in range(0, mt, batch_size):
+            idx = idx_all[:, start:start + batch_size]
+            if idx.shape[1] < max(2, batch_size // 4) and count > 0:
+                break  # a ragged last batch adds noise but little information
+            loss = self._loss(data.train_x[idx], data.train_y[idx])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) / e
+            count += 1
+            if max_steps is not None and count >= max_steps:
                 break
-        with torch.no_grad():
-            if n_hold > 0:
-                for p, bp in zip(params, best, strict=True):
-                    p.copy_(bp)
-                final = holdout_mse()
-                self.elite_idx.copy_(torch.argsort(final)[: self.num_elites])
-            else:
-                final = torch.full((e,), float("nan"))
-                self.elite_idx.copy_(torch.arange(self.num_elites))
-        return FitReport(epochs=epoch, steps=steps, train_loss=losses, holdout_mse=hold_curve,
-                         holdout_mse_members=[float(v) for v in final], elites=self.elite_idx.tolist(),
-                         train_size=mt, holdout_size=n_hold)
+        return total / max(count, 1), count
 
+    @torch.no_grad()
+    def _keep_best(self, params: list[torch.Tensor], best: list[torch.Tensor], best_score: torch.Tensor,
+                   score: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        """Copy into ``best`` (stacked ``[E, ...]`` like ``params``) the weights of each member whose held-out
+        MSE ``score [E]`` beats its ``best_score [E]`` by 1 %; returns the new best scores ``[E]`` and whether
+        any member improved."""
+        improved = (best_score - score) / best_score.abs().clamp_min(1e-12) > 0.01
+        for p, bp in zip(params, best, strict=True):
+            bp[improved] = p.detach()[improved]
+        return torch.where(improved, score, best_score), bool(improved.any())
+
+    @torch.no_grad()
+    def _restore_best(self, params: list[torch.Tensor], best: list[torch.Tensor], data: _FitData) -> torch.Tensor:
+        """Load each member's best weights and make the ``K`` lowest held-out MSEs the elites (the first ``K``
+        members without a held-out split); returns the final held-out MSE ``[E]`` (NaN without a split)."""
+        if data.hold_x.shape[1] == 0:
+            self.elite_idx.copy_(torch.arange(self.num_elites))
+            return torch.full((self.members,), float("nan"))
+        for p, bp in zip(params, best, strict=True):
+            p.copy_(bp)
+        final = self._holdout_mse(data)
+        self.elite_idx.copy_(torch.argsort(final)[: self.num_elites])
+        return final
 
 def _safe_std(x: torch.Tensor) -> torch.Tensor:
     std = x.std(0, unbiased=False) if x.shape[0] > 1 else torch.ones_like(x[0])
