@@ -11,19 +11,20 @@ durable (see :class:`~recede.algos.RunDir`) and a killed run continues with ``re
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from recede._io import load_checkpoint, save_checkpoint
-from recede.algos._run import RunDir, register_recipe
+from recede.algos._agent import Agent, NonFiniteLossError
+from recede.algos._config import RecipeConfig
+from recede.algos._run import open_run, register_recipe
 from recede.control import MPC
 from recede.data import ReplayBuffer
 from recede.envs import make as make_env
@@ -36,12 +37,13 @@ _ENV_ALIASES = {"recede/CartPoleBalance-v0": "cartpole-balance", "recede/CartPol
 
 
 @dataclass(frozen=True)
-class PETSConfig:
+class PETSConfig(RecipeConfig):
     """Every setting of a PETS run (kept in the run's ``config.json``).
 
     Attributes:
         env: the ``recede.envs`` name of the task.
         seed: seeds env resets, random actions, model initialisation, planning noise.
+        episodes: episodes to train for in total (seed episodes included).
         seed_episodes: episodes of uniformly random actions before the first fit.
         max_episode_steps: cut episodes to this many steps (``None``: the env's own limit).
         members: ensemble members ``E``.
@@ -70,6 +72,7 @@ class PETSConfig:
 
     env: str
     seed: int = 0
+    episodes: int = 10
     seed_episodes: int = 1
     max_episode_steps: int | None = None
     members: int = 5
@@ -94,15 +97,26 @@ class PETSConfig:
     discount: float = 1.0
     uncertainty_penalty: float = 0.0
 
-    def replace(self, **changes: Any) -> PETSConfig:
-        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
-        if unknown:
-            raise ValueError(f"unknown PETS settings {sorted(unknown)}; valid: "
-                             f"{', '.join(f.name for f in dataclasses.fields(self))}")
-        return dataclasses.replace(self, **changes)
+    RECIPE: ClassVar[str] = "PETS"
+    RESUMABLE: ClassVar[tuple[str, ...]] = ("episodes",)
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+    def validate(self) -> None:
+        self.check_positive_ints(self, "episodes", "members", "elites", "hidden", "layers", "max_epochs", "batch_size",
+                                 "horizon", "samples", "iterations", "planner_elites", "particles", "patience")
+        if self.elites > self.members:
+            raise ValueError(f"elites must be <= members={self.members}, got {self.elites}")
+        if self.planner_elites > self.samples:
+            raise ValueError(f"planner_elites must be <= samples={self.samples}, got {self.planner_elites}")
+        if self.propagation not in ("ts_inf", "ts1", "expectation"):
+            raise ValueError(f"propagation must be 'ts_inf', 'ts1' or 'expectation', got {self.propagation!r}")
+        if self.seed_episodes < 0 or self.min_steps < 0:
+            raise ValueError("seed_episodes and min_steps must be >= 0")
+        if not 0.0 < self.holdout < 1.0:
+            raise ValueError(f"holdout must be in (0, 1), got {self.holdout}")
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"discount must be in (0, 1], got {self.discount}")
+        if self.uncertainty_penalty < 0 or self.lr <= 0:
+            raise ValueError("uncertainty_penalty must be >= 0 and lr > 0")
 
 
 # Budgets sized for 2 CPU cores (see benchmarks/pets.py); "debug" is for tests and smoke runs.
@@ -136,7 +150,7 @@ def _env_name(env: Any) -> str:
     return _ENV_ALIASES.get(name, name)
 
 
-class PETS:
+class PETS(Agent):
     """The PETS agent and its training loop (SB3-like: ``PETS(env).learn(episodes=10)``).
 
     Args:
@@ -148,37 +162,33 @@ class PETS:
         **overrides: settings replacing the config's (``PETS("Pendulum-v1", horizon=30)``).
     """
 
+    algo = "pets"
+
     def __init__(
         self,
-        env: str | Any,
+        env: str | Any | None = None,
         *,
         config: PETSConfig | None = None,
         run_dir: str | os.PathLike | None = None,
         resume: bool = False,
         tensorboard: bool = True,
+        preset: str | None = None,
         **overrides: Any,
     ) -> None:
-        if isinstance(env, str):
-            env_name, self.env = env, None
-        else:
-            env_name, self.env = _env_name(env), env
-        self.run: RunDir | None = None
-        if run_dir is not None:
-            self.run = RunDir(run_dir, resume=resume, tensorboard=tensorboard)
-            if resume:
-                saved = self.run.read_config()
-                if saved.get("algo") != "pets":
-                    raise ValueError(f"--resume: {run_dir} is a {saved.get('algo')!r} run, not a PETS run")
-                config = PETSConfig(**saved["pets"])
-                if config.env != env_name:
-                    raise ValueError(f"--resume: {run_dir} is a run on {config.env!r}, not on {env_name!r}")
-        if config is None:
+        self.env = None if env is None or isinstance(env, str) else env
+        env_name = env if env is None or isinstance(env, str) else _env_name(env)
+        if env_name is not None:
+            overrides = {"env": env_name, **overrides}
+        if config is None and not resume:
+            if env_name is None:
+                raise ValueError("PETS: pass the task (a recede.envs name or env) or a config")
             config = pets_preset(env_name)
-        if config.env != env_name:
-            config = config.replace(env=env_name)
-        self.config = config.replace(**overrides) if overrides else config
+        self.run, config = open_run(run_dir, algo=self.algo, config_cls=PETSConfig, config=config, changes=overrides,
+                                    resume=resume, tensorboard=tensorboard, preset=preset)
+        self.config = config
+        env_name = config.env
         if self.env is None:
-            self.env = make_env(env_name)
+            self.env = self.make_env()
         c = self.config
         space = self.env.action_space
         self.action_low = np.asarray(space.low, dtype=np.float32)
@@ -193,12 +203,14 @@ class PETS:
                        uncertainty_penalty=c.uncertainty_penalty)
         self.buffer = ReplayBuffer(None if self.run is None else self.run.replay_dir)
         self.fitted_on = 0  # transitions the model was last fitted on
+        self.nonfinite = 0  # rollouts with a non-finite return in every search so far
+        self._rows: list[dict[str, Any]] = []
         self.last_fit: dict[str, Any] = {}
         if self.run is not None:
             if resume:
                 self._restore_run()
             else:
-                self.run.write_config({"algo": "pets", "env": env_name, "pets": c.to_dict()})
+                self.run.write_config({"algo": "pets", "env": env_name, "config": c.to_dict()})
         self.reset()
 
     # ------------------------------------------------------------------------------------ pieces
@@ -222,9 +234,22 @@ class PETS:
         self.planner.reseed(seed)
         self.model.reseed(seed)
 
-    def act(self, obs: Any) -> np.ndarray:
-        """The MPC action ``[A]`` for one observation (the warm start carries over between calls)."""
-        return np.asarray(self.mpc.act(np.asarray(obs, dtype=np.float32)), dtype=np.float32)
+    def make_env(self, *, render_mode: str | None = None) -> Any:
+        """A fresh env of the run's task (``render_mode="rgb_array"`` for frames)."""
+        return make_env(self.config.env, **({} if render_mode is None else {"render_mode": render_mode}))
+
+    @property
+    def episode_limit(self) -> int:  # type: ignore[override]
+        c = self.config
+        return c.max_episode_steps or getattr(getattr(self.env, "spec", None), "max_episode_steps", None) or 1000
+
+    def act(self, obs: Any, *, action_mask: Any = None) -> np.ndarray:
+        """The MPC action ``[A]`` for one observation ``[S]``, ``[B, A]`` for a batch ``[B, S]`` (the warm start
+        carries over between calls). ``action_mask`` is for discrete tasks and is ignored."""
+        result = self.mpc.plan(np.asarray(obs, dtype=np.float32))
+        self.nonfinite += int(result.nonfinite.sum())
+        action = result.action if np.ndim(obs) == 2 else result.action[0]
+        return action.cpu().numpy().astype(np.float32)
 
     @property
     def episodes_done(self) -> int:
@@ -245,21 +270,28 @@ class PETS:
                              max_epochs=c.max_epochs, max_steps=c.max_steps, min_steps=c.min_steps,
                              batch_size=c.batch_size, lr=c.lr,
                              holdout=c.holdout, patience=c.patience, seed=c.seed * 7919 + len(self.buffer))
+        if not (math.isfinite(rep.final_loss) and math.isfinite(rep.final_holdout_mse)):
+            raise NonFiniteLossError(f"PETS: the ensemble's fit on {self.buffer.num_transitions} transitions ended "
+                                     f"with training loss {rep.final_loss} and held-out MSE {rep.final_holdout_mse} "
+                                     f"(update {rep.steps} of the fit); the run stops here, and its last checkpoint "
+                                     f"(written before this fit) stays loadable")
         self.fitted_on = self.buffer.num_transitions
         self.last_fit = dict(model_loss=rep.final_loss, holdout_mse=rep.final_holdout_mse, fit_epochs=rep.epochs,
                              fit_steps=rep.steps, fit_s=time.perf_counter() - start, elites=rep.elites)
         return self.last_fit
 
-    def learn(self, episodes: int, *, callback: Callable[[dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    def learn(self, episodes: int | None = None, *, callback: Callable[[dict[str, Any]], None] | None = None
+              ) -> list[dict[str, Any]]:
         """Collect episodes until ``episodes`` complete ones exist in total (seed episodes included).
 
         ``callback(event)`` receives ``{"event": "fit" | "step" | "episode", ...}`` dicts (live figures
         for a progress bar). Returns the metric rows of all episodes so far.
         """
+        episodes = self.config.episodes if episodes is None else episodes
         if not isinstance(episodes, int) or episodes < 1:
             raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
         c = self.config
-        limit = c.max_episode_steps or getattr(getattr(self.env, "spec", None), "max_episode_steps", None) or 1000
+        limit = self.episode_limit
         while self.episodes_done < episodes:
             index = self.episodes_done
             kind = "seed" if index < c.seed_episodes else "mpc"
@@ -276,8 +308,6 @@ class PETS:
                 self.run.log(row, step=index)
                 self._checkpoint()
                 self._plot()
-            elif not hasattr(self, "_rows"):
-                self._rows = [row]
             else:
                 self._rows.append(row)
             if callback is not None:
@@ -287,7 +317,7 @@ class PETS:
     @property
     def metrics(self) -> list[dict[str, Any]]:
         """One row per episode: return, length, env steps, model loss, wall times."""
-        return list(self.run.rows) if self.run is not None else list(getattr(self, "_rows", []))
+        return list(self.run.rows) if self.run is not None else list(self._rows)
 
     def _episode(self, index: int, kind: str, limit: int, callback: Callable | None) -> dict[str, Any]:
         c = self.config
@@ -299,6 +329,7 @@ class PETS:
         total, t, done = 0.0, 0, False
         start = time.perf_counter()
         plan_time = 0.0
+        nonfinite0 = self.nonfinite
         while not done and t < limit:
             if kind == "seed":
                 action = rng.uniform(self.action_low, self.action_high).astype(np.float32)
@@ -317,6 +348,7 @@ class PETS:
         writer.finish()
         wall = time.perf_counter() - start
         return dict(episode=index, kind=kind, ret=total, length=t, env_steps=self.env_steps,
+                    nonfinite=self.nonfinite - nonfinite0,
                     plan_ms=1000 * plan_time / t if kind == "mpc" and t else float("nan"), episode_s=wall)
 
     # ------------------------------------------------------------------------------------ persistence
@@ -377,17 +409,13 @@ class PETS:
         tensors, state = load_checkpoint(path)
         if state.get("algo") != "pets":
             raise ValueError(f"{path} is not a PETS checkpoint (algo={state.get('algo')!r})")
-        config = PETSConfig(**state["config"])
+        config = PETSConfig.from_dict(state["config"])
         agent = cls(env if env is not None else config.env, config=config)
         agent.model.load_state_dict(tensors)
         agent.fitted_on = int(state.get("fitted_on", 0))
         agent.last_fit = dict(state.get("last_fit", {}))
         agent.reset()
         return agent
-
-    def close(self) -> None:
-        if self.run is not None:
-            self.run.close()
 
 
 def _load_run(path: str | os.PathLike, **kwargs: Any) -> PETS:
@@ -398,10 +426,17 @@ register_recipe("pets", _load_run)
 
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """A small summary of metric rows: final and best return, env steps."""
+    """A small summary of metric rows: final and best return, env steps, and the evaluation figure.
+
+    PETS acts without exploration noise, so its published figure is the return of the MPC episodes
+    themselves: ``eval_return`` is the last MPC episode's (one episode, as PETS reports per episode).
+    """
     rets = [float(r["ret"]) for r in rows]
+    mpc = [float(r["ret"]) for r in rows if r.get("kind") == "mpc"]
     return {"episodes": len(rows), "final_return": rets[-1] if rets else math.nan,
             "best_return": max(rets) if rets else math.nan,
+            "eval_return": mpc[-1] if mpc else math.nan, "eval_episodes": 1 if mpc else 0,
+            "nonfinite": int(sum(int(r.get("nonfinite", 0) or 0) for r in rows)),
             "env_steps": int(rows[-1]["env_steps"]) if rows else 0}
 
 

@@ -19,7 +19,6 @@ per ply (:func:`n_step_targets` with ``zero_sum=True``).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
@@ -31,7 +30,8 @@ import numpy as np
 import torch
 
 from recede._io import load_checkpoint, save_checkpoint
-from recede.algos._run import RunDir, register_recipe
+from recede.algos._agent import Agent, EvalResult, check_finite_losses
+from recede.algos._run import open_run, register_recipe
 from recede.algos.muzero._config import MuZeroConfig, muzero_preset
 from recede.algos.muzero._envs import legal_mask, make_discrete_env
 from recede.algos.muzero._evaluation import evaluate_returns, play_vs_expert
@@ -43,7 +43,7 @@ from recede.planners.mcts import GumbelMuZeroSearch, MuZeroSearch, SearchResult
 __all__ = ["MuZero"]
 
 
-class MuZero:
+class MuZero(Agent):
     """The MuZero recipe: self-play with a batched tree search over a learned model, and its training.
 
     Args:
@@ -55,19 +55,18 @@ class MuZero:
         tensorboard: also log to ``run_dir/tb``.
     """
 
+    algo = "muzero"
+
     def __init__(self, env: str | None = None, *, config: MuZeroConfig | None = None,
-                 run_dir: str | os.PathLike | None = None, resume: bool = False, tensorboard: bool = True) -> None:
-        self.run: RunDir | None = None
-        if run_dir is not None:
-            self.run = RunDir(run_dir, resume=resume, tensorboard=tensorboard)
-            if resume:
-                config = MuZeroConfig.from_dict(self.run.read_config()["config"])
-        if config is None:
+                 run_dir: str | os.PathLike | None = None, resume: bool = False, tensorboard: bool = True,
+                 preset: str | None = None) -> None:
+        if config is None and not resume:
             if env is None:
                 raise ValueError("MuZero needs env or config")
             config = muzero_preset(env)
-        elif env is not None and env != config.env and not resume:
-            config = dataclasses.replace(config, env=env)
+        changes = {"env": env} if env is not None else {}
+        self.run, config = open_run(run_dir, algo=self.algo, config_cls=MuZeroConfig, config=config, changes=changes,
+                                    resume=resume, tensorboard=tensorboard, preset=preset)
         self.config = c = config
         probe = make_discrete_env(c.env, c.max_episode_steps)
         self.num_actions = int(probe.action_space.n)
@@ -133,9 +132,71 @@ class MuZero:
             s = self.search_train if training else self.search_eval
         return s(self.net.recurrent, logits, value, state, invalid_actions=invalid)
 
-    def act(self, obs: Any, legal: Any = None, *, simulations: int | None = None) -> np.ndarray:
-        """The evaluation action ``[B]`` for observations ``obs [B, ...]`` (no noise)."""
-        return self.search(obs, legal, simulations=simulations).action.numpy()
+    def act(self, obs: Any, action_mask: Any = None, *, simulations: int | None = None) -> np.ndarray:
+        """The evaluation action (no noise) for one observation ``[*obs_shape]`` (an int64 scalar array) or a
+        batch ``[B, *obs_shape]`` (``[B]``); ``action_mask`` ``[A]`` / ``[B, A]`` marks the legal moves."""
+        x = np.asarray(obs, np.float32)
+        if x.ndim == len(self.obs_shape):
+            mask = None if action_mask is None else np.asarray(action_mask, bool)[None]
+            return self.search(x[None], mask, simulations=simulations).action.numpy()[0]
+        return self.search(x, action_mask, simulations=simulations).action.numpy()
+
+    def make_env(self, *, render_mode: str | None = None) -> Any:
+        """A fresh env of the run's task, cut at the run's ``max_episode_steps``."""
+        return make_discrete_env(self.config.env, self.config.max_episode_steps, render_mode=render_mode)
+
+    @property
+    def episode_limit(self) -> int:  # type: ignore[override]
+        env = self.make_env()
+        limit = getattr(env.spec, "max_episode_steps", None) if env.spec is not None else None
+        env.close()
+        return int(limit or self.config.max_episode_steps or (self.num_actions if self.config.zero_sum else 1000))
+
+    def reset(self, seed: int | None = None) -> None:
+        """Restart the evaluation search's randomness from ``seed`` (default: the config's seed + 1)."""
+        self.search_eval.generator.manual_seed(self.config.seed + 1 if seed is None else int(seed))
+
+    @property
+    def is_board_game(self) -> bool:
+        """A two-player game with an expert to play against (evaluated in games, not returns)."""
+        env = self.make_env()
+        has = self.config.zero_sum and hasattr(env.unwrapped, "expert_move")
+        env.close()
+        return bool(has)
+
+    def evaluate(self, episodes: int = 5, *, seed: int = 12_345, video: str | os.PathLike | None = None,
+                 max_steps: int | None = None, callback: Any = None, **act_kwargs: Any) -> EvalResult:
+        """Board games: ``episodes`` games per side against the expert (``video``: a GIF of one game as first
+        player); other tasks: the shared episode loop (:meth:`Agent.evaluate`)."""
+        if not self.is_board_game:
+            return super().evaluate(episodes, seed=seed, video=video, max_steps=max_steps, callback=callback,
+                                    **act_kwargs)
+        sims = act_kwargs.get("simulations")
+        first = play_vs_expert(self, episodes, agent_first=True, simulations=sims, seed=seed)
+        second = play_vs_expert(self, episodes, agent_first=False, simulations=sims, seed=seed + 1)
+        scores = [1.0] * (first["wins"] + second["wins"]) + [0.0] * (first["draws"] + second["draws"]) + \
+            [-1.0] * (first["losses"] + second["losses"])
+        out = None
+        if video is not None:
+            out = str(self._board_video(video, seed))
+        return EvalResult(tuple(scores), tuple([0] * len(scores)), 0, 1, out, {"first": first, "second": second})
+
+    def _board_video(self, path: str | os.PathLike, seed: int) -> Path:
+        """A GIF of one game against the expert, the agent moving first (one frame a move)."""
+        from recede.algos._video import save_gif
+
+        env = self.make_env(render_mode="rgb_array")
+        board = env.unwrapped
+        rng = np.random.default_rng(seed)
+        obs, info = env.reset(seed=seed)
+        frames, done = [env.render()], False
+        while not done:
+            a = self.act(obs, info["action_mask"]) if board.to_play == 0 else board.expert_move(rng)
+            obs, _, done, _, info = env.step(int(a))
+            frames.append(env.render())
+        frames += [frames[-1]] * 2  # hold the final position
+        env.close()
+        return save_gif(path, frames, fps=int(env.metadata.get("render_fps", 2)))
 
     # ------------------------------------------------------------------------------ training
     def update(self) -> dict[str, Any]:
@@ -148,6 +209,8 @@ class MuZero:
         if batch.boot_obs is not None:
             batch = batch.with_values(self.fresh_values(batch))
         loss, info = muzero_loss(self.net, batch, value_loss_weight=self.config.value_loss_weight)
+        check_finite_losses("MuZero", self.updates, {k: info[k] for k in ("value_loss", "reward_loss", "policy_loss")}
+                            | {"total loss": loss})
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.net.parameters(), 5.0)
@@ -283,7 +346,7 @@ class MuZero:
                                "loss": float(np.mean(losses)) if losses else float("nan")}
         for k in ("value_loss", "reward_loss", "policy_loss"):
             row[k] = self.last.get(k, float("nan"))
-        row.update(self.evaluate(self.config.eval_games))
+        row.update(self.evaluation_row(self.config.eval_games))
         self.last_row = row
         if self.run is not None:
             self.run.log(row, step=self.env_steps)
@@ -291,11 +354,11 @@ class MuZero:
         return row
 
     # ------------------------------------------------------------------------------ evaluation
-    def evaluate(self, games: int, *, simulations: int | None = None, seed: int = 12345) -> dict[str, Any]:
+    def evaluation_row(self, games: int, *, simulations: int | None = None, seed: int = 12345) -> dict[str, Any]:
         """Board games: ``games`` games per side against the game's expert player (tic-tac-toe's perfect
         minimax, Connect Four's alpha-beta); otherwise the mean return of ``games`` episodes. Returns the
         figures as a dict."""
-        if self.config.zero_sum and hasattr(make_discrete_env(self.config.env).unwrapped, "expert_move"):
+        if self.is_board_game:
             first = play_vs_expert(self, games, agent_first=True, simulations=simulations, seed=seed)
             second = play_vs_expert(self, games, agent_first=False, simulations=simulations, seed=seed + 1)
             return {"eval_games": games, **{f"first_{k}": v for k, v in first.items()},
@@ -321,6 +384,10 @@ class MuZero:
                 "train_seconds": self.train_seconds, "update_credit": self._update_credit,
                 "rng": self.rng.bit_generator.state, "param_groups": groups, "config": self.config.to_dict(),
                 "net": self.net_config.to_dict()}
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the agent (weights, optimiser, counters, generators) to folder ``path``."""
+        return self.save_checkpoint(path)
 
     def save_checkpoint(self, path: str | os.PathLike | None = None) -> Path:
         """Write the weights, optimiser, counters and generators (``run_dir/checkpoints/latest`` by default)."""
@@ -348,7 +415,7 @@ class MuZero:
         self.rng.bit_generator.state = state["rng"]
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> MuZero:
+    def load(cls, path: str | os.PathLike, **_: Any) -> MuZero:
         """Rebuild a trained agent from a run directory or a checkpoint folder (no training state needed)."""
         path = Path(path)
         ckpt = path / "checkpoints" / "latest" if (path / "config.json").is_file() else path

@@ -3,16 +3,17 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
+
+from recede.algos._config import RecipeConfig
 
 __all__ = ["MuZeroConfig", "muzero_preset", "MUZERO_PRESETS"]
 
 
 # ------------------------------------------------------------------------------------------ config
 @dataclass(frozen=True)
-class MuZeroConfig:
+class MuZeroConfig(RecipeConfig):
     """Every setting of a MuZero run (kept in the run's ``config.json``).
 
     Attributes:
@@ -90,14 +91,17 @@ class MuZeroConfig:
     report_every: int = 2000
     eval_games: int = 20
 
-    def __post_init__(self) -> None:
+    RECIPE: ClassVar[str] = "MuZero"
+    RESUMABLE: ClassVar[tuple[str, ...]] = ("env_steps", "max_minutes", "report_every", "eval_games")
+
+    def validate(self) -> None:
         if self.search not in ("gumbel", "muzero"):
             raise ValueError(f"search must be 'gumbel' or 'muzero', got {self.search!r}")
-        for name in ("num_envs", "env_steps", "num_simulations", "eval_simulations", "unroll_steps", "td_steps",
-                     "batch_size", "replay_capacity", "report_every"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+        self.check_positive_ints(self, "num_envs", "env_steps", "num_simulations", "eval_simulations", "unroll_steps",
+                                 "td_steps", "batch_size", "replay_capacity", "report_every", "eval_games",
+                                 "max_considered_actions")
+        if self.max_minutes is not None and self.max_minutes <= 0:
+            raise ValueError(f"max_minutes must be None or > 0, got {self.max_minutes!r}")
         if not 0.0 < self.discount <= 1.0:
             raise ValueError(f"discount must be in (0, 1], got {self.discount!r}")
         if self.updates_per_step < 0:
@@ -108,14 +112,6 @@ class MuZeroConfig:
             raise ValueError(f"lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         if not 0.0 <= self.lr_final <= 1.0:
             raise ValueError(f"lr_final must be in [0, 1], got {self.lr_final!r}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> MuZeroConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
 
 # smoke-test size for a board game (tests, `--preset debug`)
@@ -131,7 +127,7 @@ MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                         search="gumbel", num_simulations=32, max_considered_actions=9, eval_simulations=50,
                         unroll_steps=5, td_steps=9, batch_size=128, lr=2e-3, lr_schedule="cosine",
                         updates_per_step=0.25, warmup_steps=2000, replay_capacity=50_000, value_loss_weight=1.0,
-                        explore_moves=4, augment=True, report_every=10_000, eval_games=50,
+                        explore_moves=4, augment=True, report_every=10_000, eval_games=100,
                         net=dict(kind="conv", latent=16, hidden=64, blocks=1, support_size=3)),
         "debug": _BOARD_DEBUG,
     },

@@ -14,12 +14,14 @@ from recede.envs import names as env_names
 __all__ = ["make_discrete_env", "legal_mask"]
 
 
-def make_discrete_env(name: str, max_episode_steps: int | None = None) -> gym.Env:
+def make_discrete_env(name: str, max_episode_steps: int | None = None, *, render_mode: str | None = None) -> gym.Env:
+    """``name`` (a recede name or a Gymnasium id) with discrete actions, cut at ``max_episode_steps`` if given."""
+    kwargs = {} if render_mode is None else {"render_mode": render_mode}
     if name in env_names():
-        env = make_env(name)
+        env = make_env(name, **kwargs)
     else:
         try:
-            env = gym.make(name)
+            env = gym.make(name, **kwargs)
         except gym.error.Error as e:
             raise ValueError(f"unknown environment {name!r} ({e}); valid recede names: {', '.join(env_names())}") \
                 from None
@@ -31,6 +33,7 @@ def make_discrete_env(name: str, max_episode_steps: int | None = None) -> gym.En
 
 
 def legal_mask(info: dict[str, Any], A: int) -> np.ndarray:
+    """bool ``[A]``: the env's ``info["action_mask"]``, or all True."""
     m = info.get("action_mask")
     return np.ones(A, dtype=bool) if m is None else np.asarray(m, dtype=bool).reshape(A)
 
