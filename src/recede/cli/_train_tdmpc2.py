@@ -3,58 +3,58 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any
 
 import click
 
-from recede._settings import parse_settings
-from recede.cli._common import emit_json, progress, set_threads
+from recede.cli._common import (
+    THREADS_HELP,
+    emit_json,
+    open_agent,
+    progress,
+    recipe_changes,
+    set_option,
+    set_threads,
+    train_guarded,
+)
 
 __all__ = ["tdmpc2", "run_tdmpc2"]
 
 
-def _default_out(env: str) -> str:
-    return str(Path("runs") / f"tdmpc2-{env.replace('/', '_').replace(':', '_')}-{time.strftime('%Y%m%d-%H%M%S')}")
+_FLAGS = {k: "--" + k.replace("_", "-") for k in ("steps", "seed", "size", "eval_every", "eval_episodes",
+                                                   "seed_steps", "samples", "horizon", "execute", "tau",
+                                                   "action_repeat", "compile", "env")}
 
 
-def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, seed: int, preset: str,
-               size: str | None = None, device: str = "cpu", compile: bool = False, threads: int | None = None,
-               eval_every: int | None = None, eval_episodes: int | None = None, seed_steps: int | None = None,
-               samples: int | None = None, horizon: int | None = None, execute: str | None = None,
-               tau: float | None = None, action_repeat: int | None = None, settings: dict[str, Any] | None = None,
-               tensorboard: bool = True) -> dict[str, Any]:
+def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: bool, seed: int | None,
+               preset: str | None, size: str | None = None, device: str = "cpu", compile: bool = False,
+               threads: int | None = 1, eval_every: int | None = None, eval_episodes: int | None = None,
+               seed_steps: int | None = None, samples: int | None = None, horizon: int | None = None,
+               execute: str | None = None, tau: float | None = None, action_repeat: int | None = None,
+               settings: tuple[str, ...] = (), tensorboard: bool = True) -> dict[str, Any]:
     import torch
 
     from recede.algos import TDMPC2, tdmpc2_preset
+    from recede.algos._agent import default_run_dir
     from recede.algos.tdmpc2 import summary
     from recede.envs import names
 
     set_threads(threads)
-    if env not in names():
+    if env is not None and env not in names():
         raise click.UsageError(f"--env: unknown environment {env!r}; valid: {', '.join(names())}")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise click.UsageError(f"--device {device}: CUDA is not available on this machine; use --device cpu")
-    out = out or _default_out(env)
-    named = dict(size=size, eval_every=eval_every, eval_episodes=eval_episodes, seed_steps=seed_steps,
-                 samples=samples, horizon=horizon, execute=execute, tau=tau, action_repeat=action_repeat)
-    for name in settings or {}:
-        if name in {*named, "env", "seed", "steps", "compile"}:
-            raise click.UsageError(f"--set {name}=...: {name} has its own option, use --{name.replace('_', '-')}")
-    overrides = {**(settings or {}), **{k: v for k, v in named.items() if v is not None}}
-    if steps is not None:
-        overrides["steps"] = steps
-    if compile:
-        overrides["compile"] = True
-    try:
-        config = tdmpc2_preset(env, preset, seed=seed, **overrides)
-        agent = TDMPC2(env, config=config, run_dir=out, resume=resume, tensorboard=tensorboard, device=device)
-    except (FileExistsError, FileNotFoundError, ValueError) as e:
-        raise click.UsageError(str(e)) from None
-    except ImportError as e:
-        raise click.ClickException(str(e)) from None
+    given = recipe_changes(dict(steps=steps, seed=seed, size=size, eval_every=eval_every, eval_episodes=eval_episodes,
+                                seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
+                                action_repeat=action_repeat, compile=compile or None), settings, flags=_FLAGS)
+    if not resume:
+        env = env or "dmc:cartpole-balance"
+    out = out or default_run_dir("tdmpc2", env or "run")
+    agent = open_agent(TDMPC2, tdmpc2_preset, env=env, preset=preset, default_preset="small", out=out,
+                       resume=resume, given=given, flags=_FLAGS, tensorboard=tensorboard, device=device)
     c = agent.config
-    total = steps if steps is not None else c.steps
+    env = c.env
+    total = c.steps
     start = time.perf_counter()
     start_steps = agent.env_steps
     live: dict[str, Any] = {"last": float("nan"), "loss": float("nan"), "eval": float("nan")}
@@ -78,12 +78,14 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
                 live["eval"] = e["ret"]
                 bar.console.print(f"evaluation at {e['env_steps']} env steps: return {e['ret']:.1f}")
 
-        rows = agent.learn(total, callback=callback)
-    agent.close()
+        rows = train_guarded(agent, lambda: agent.learn(total, callback=callback))
     wall = time.perf_counter() - start
     done = agent.env_steps - start_steps
-    record = {"algo": "tdmpc2", "env": env, "run_dir": out, **summary(rows), "wall_s": round(wall, 1),
+    record = {"command": "train tdmpc2", "algo": "tdmpc2", "env": env, "run_dir": out, **summary(rows),
+              "wall_s": round(wall, 1),
               "env_steps_per_s": round(done / wall, 2) if wall > 0 else None, "updates": agent.updates,
+              "eval_episodes": c.final_eval_episodes, "action_repeat": agent.action_repeat,
+              "nonfinite": int(sum(int(r.get("nonfinite", 0) or 0) for r in rows)),
               "seed": c.seed, "size": c.size, "device": str(agent.device), "resumed": resume}
     click.echo(f"results in {out}: config.json, metrics.csv, checkpoints/latest, replay/, plots/learning_curve.png",
                err=True)
@@ -92,21 +94,22 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
 
 
 @click.command("tdmpc2")
-@click.option("--env", "env_name", default="dmc:cartpole-balance", show_default=True,
-              help="A recede.envs name (dmc:cartpole-balance, dmc:reacher-easy, cartpole-balance, ...).")
+@click.option("--env", "env_name", default=None,
+              help="A recede.envs name (default dmc:cartpole-balance; dmc:reacher-easy, cartpole-balance, ...).")
 @click.option("--steps", type=click.IntRange(min=1), default=None,
-              help="Environment steps in total (agent steps x action repeat). Default: the preset's.")
+              help="Environment steps in total (agent steps x action repeat). Default: the preset's; on --resume: "
+                   "extends the run.")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="Run directory (default runs/tdmpc2-ENV-TIME).")
 @click.option("--resume", is_flag=True, help="Continue the run in --out (after a crash or kill).")
-@click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--preset", default="small", show_default=True, type=click.Choice(["small", "default", "debug"]),
-              help="small: ~1M-parameter model for a CPU; default: the paper's 5M model (GPU); debug: tests.")
+@click.option("--seed", default=None, type=int, help="Default 0.")
+@click.option("--preset", default=None, type=click.Choice(["small", "default", "debug"]),
+              help="small (the default): ~1M-parameter model for a CPU; default: the paper's 5M model (GPU); "
+                   "debug: tests.")
 @click.option("--size", type=click.Choice(["debug", "small", "default"]), default=None, help="Override the model size.")
 @click.option("--device", default="cpu", show_default=True, help="torch device: cpu, cuda, cuda:1, mps ...")
 @click.option("--compile", "compile_", is_flag=True, help="torch.compile the planning rollout and the update.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch intra-op threads (1 is fastest for the small model on a shared CPU).")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help=THREADS_HELP)
 @click.option("--eval-every", type=click.IntRange(min=0), default=None, help="Evaluate every N env steps (0: never).")
 @click.option("--eval-episodes", type=click.IntRange(min=1), default=None)
 @click.option("--seed-steps", type=click.IntRange(min=1), default=None, help="Random agent steps before training.")
@@ -118,22 +121,17 @@ def run_tdmpc2(*, env: str, steps: int | None, out: str | None, resume: bool, se
               help="EMA rate of the target Q heads (small preset 0.05, the paper's 0.01).")
 @click.option("--action-repeat", type=click.IntRange(min=1), default=None,
               help="Physics steps per agent step of a dmc:* task (default 2, TD-MPC2's; TD-MPC's curves use 4).")
-@click.option("--set", "set_", metavar="NAME=VALUE", multiple=True,
-              help="Any other TDMPC2Config setting, repeatable: --set lr=1e-3 --set std_min_start=0.5 "
-                   "(values read as JSON, else text).")
+@set_option
 @click.option("--no-tensorboard", is_flag=True)
-def tdmpc2(env_name: str, steps: int | None, out: str | None, resume: bool, seed: int, preset: str, size: str | None,
-           device: str, compile_: bool, threads: int | None, eval_every: int | None, eval_episodes: int | None,
+def tdmpc2(env_name: str | None, steps: int | None, out: str | None, resume: bool, seed: int | None,
+           preset: str | None, size: str | None, device: str, compile_: bool, threads: int, eval_every: int | None,
+           eval_episodes: int | None,
            seed_steps: int | None, samples: int | None, horizon: int | None, execute: str | None,
            tau: float | None, action_repeat: int | None, set_: tuple[str, ...], no_tensorboard: bool) -> None:
     """TD-MPC2: a decoder-free latent model planned with MPPI, policy-prior samples and a value bootstrap."""
     if resume and out is None:
         raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
-    try:
-        settings = parse_settings(set_)
-    except ValueError as e:
-        raise click.UsageError(str(e)) from None
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                compile=compile_, threads=threads, eval_every=eval_every, eval_episodes=eval_episodes,
                seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
-               action_repeat=action_repeat, settings=settings, tensorboard=not no_tensorboard)
+               action_repeat=action_repeat, settings=set_, tensorboard=not no_tensorboard)

@@ -261,8 +261,10 @@ class MuZero(Agent):
         start = time.perf_counter()
         t0 = self.train_seconds
         next_report = (self.env_steps // c.report_every + 1) * c.report_every
+        stopped_by = None
         while self.env_steps < c.env_steps:
             if c.max_minutes is not None and self.train_seconds >= 60.0 * c.max_minutes:
+                stopped_by = "max_minutes"
                 break
             res = self.search(obs, legal, training=True)
             acts = res.action.numpy()
@@ -336,7 +338,7 @@ class MuZero(Agent):
                 callback({"event": "report", **row})
         if self.run is not None:
             self.run.close()
-        return row
+        return {**row, "stopped_by": stopped_by}
 
     def _report(self, returns: list[float], lengths: list[int], losses: list[float]) -> dict[str, Any]:
         row: dict[str, Any] = {"env_steps": self.env_steps, "updates": self.updates, "games": self.games,

@@ -24,7 +24,8 @@ class MuZeroConfig(RecipeConfig):
         discount: ``γ`` per step (two-player games: 1).
         num_envs: environments played at once; their roots are searched in one batched search.
         env_steps: environment steps in total (all envs together).
-        max_minutes: stop training after this wall time as well (None: no limit).
+        max_minutes: a wall-time safety stop (None, every preset's: no limit). The budget is ``env_steps``, so a
+            result does not depend on how busy the machine is; a run this stops says so (``stopped_by``).
         search: ``"gumbel"`` (Gumbel MuZero, improved-policy targets) or ``"muzero"`` (pUCT, visit targets).
         num_simulations: simulations per self-play search.
         max_considered_actions: Gumbel's root candidates.
@@ -123,7 +124,7 @@ _BOARD_DEBUG: dict[str, Any] = dict(
 
 MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "tictactoe": {
-        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=60_000, max_minutes=25.0,
+        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=50_000,
                         search="gumbel", num_simulations=32, max_considered_actions=9, eval_simulations=50,
                         unroll_steps=5, td_steps=9, batch_size=128, lr=2e-3, lr_schedule="cosine",
                         updates_per_step=0.25, warmup_steps=2000, replay_capacity=50_000, value_loss_weight=1.0,
@@ -133,7 +134,7 @@ MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     },
     # a starting point sized like tic-tac-toe's, not yet measured to a learning result on this CPU
     "connect4": {
-        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=300_000, max_minutes=60.0,
+        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=300_000,
                         search="gumbel", num_simulations=32, max_considered_actions=7, eval_simulations=50,
                         unroll_steps=5, td_steps=42, batch_size=128, lr=2e-3, lr_schedule="cosine",
                         updates_per_step=0.25, warmup_steps=2000, replay_capacity=100_000, value_loss_weight=1.0,
@@ -146,7 +147,7 @@ MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # into a near one-hot on whichever Q is higher, however slightly (noisy policy targets); and
         # gamma 0.997: at 0.97 the cart drifts off the track at ~220 steps, beyond the value's horizon;
         # value reanalyse: with the stored root values as bootstraps seed 1 stalled at 340-413 (benchmarks/README)
-        "default": dict(discount=0.997, num_envs=8, env_steps=30_000, max_minutes=25.0, search="muzero",
+        "default": dict(discount=0.997, num_envs=8, env_steps=30_000, search="muzero",
                         num_simulations=25, max_considered_actions=2, eval_simulations=32, unroll_steps=5,
                         td_steps=10, batch_size=256, lr=1e-3, lr_schedule="cosine", updates_per_step=0.5,
                         warmup_steps=1000, replay_capacity=30_000, value_loss_weight=1.0, reanalyse_value=True,
