@@ -20,6 +20,8 @@ __all__ = ["eval_cmd"]
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="torch intra-op threads.")
 def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_steps: int | None, threads: int) -> None:
     """Replay the agent saved in RUN_DIR (its latest checkpoint) and report episode returns."""
+    from gymnasium.error import DependencyNotInstalled
+
     from recede._io import UnsafeCheckpointError
     from recede.algos import load_agent
 
@@ -41,6 +43,9 @@ def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_step
             res = agent.evaluate(episodes, seed=seed, video=video, max_steps=max_steps, callback=cb)
         except ValueError as e:
             raise click.UsageError(str(e)) from None
+        except DependencyNotInstalled as e:
+            raise click.ClickException(f"--video: rendering {agent.env_name} needs a package that is missing: {e}") \
+                from None
         bar.update(task, completed=episodes * limit)
     if res.games is not None:
         for side, g in res.games.items():

@@ -67,7 +67,7 @@ def plan(env_name: str, planner_name: str, episodes: int, seed: int, samples: in
     planner = make_planner(planner_name, action_low=low, action_high=high, seed=seed, **budget)
     mpc = MPC(model, planner, discount=task["discount"], compile=compile_)
 
-    returns, step_times, steps_total = [], [], 0
+    returns, step_times, steps_total, nonfinite = [], [], 0, 0
     record: dict[str, list] = {}
     limit = max_steps or env.spec.max_episode_steps or 1000
     with progress() as bar:
@@ -81,6 +81,7 @@ def plan(env_name: str, planner_name: str, episodes: int, seed: int, samples: in
                 start = time.perf_counter()
                 result = mpc.plan(np.asarray(obs, dtype=np.float32))
                 action = result.action[0].cpu().numpy()
+                nonfinite += int(result.nonfinite.sum())
                 if episode > 0 or t > 0:  # the first call pays for compilation
                     step_times.append(time.perf_counter() - start)
                 obs_next, reward, terminated, truncated, _ = env.step(action)
@@ -100,5 +101,6 @@ def plan(env_name: str, planner_name: str, episodes: int, seed: int, samples: in
     ms = 1000 * float(np.median(step_times)) if step_times else float("nan")
     emit_json({"env": env_name, "planner": planner_name, "returns": [round(r, 3) for r in returns],
                "mean_return": round(float(np.mean(returns)), 3), "ms_per_step": round(ms, 3), "steps": steps_total,
-               "seed": seed, **{k: v for k, v in budget.items()}, "torch_threads": torch.get_num_threads(),
+               "nonfinite": nonfinite, "seed": seed, **{k: v for k, v in budget.items()},
+               "torch_threads": torch.get_num_threads(),
                **({"plot": plot_path} if plot_path else {})})

@@ -171,10 +171,11 @@ class TwoHot:
         return torch.linspace(self.vmin, self.vmax, self.bins, device=like.device, dtype=like.dtype)
 
     def encode(self, y: torch.Tensor) -> torch.Tensor:
-        """``y [...]`` -> two-hot probabilities ``[..., bins]`` (targets outside the range are clamped)."""
+        """``y [...]`` -> two-hot probabilities ``[..., bins]`` (targets outside the range are clamped; a NaN
+        target gives a NaN row, so a diverged target reaches the loss as NaN instead of an index error)."""
         x = symlog(y).clamp(self.vmin, self.vmax)
         pos = (x - self.vmin) / self.bin_size
-        lo = pos.floor().clamp(0, self.bins - 2)
+        lo = torch.nan_to_num(pos.floor(), nan=0.0).clamp(0, self.bins - 2)
         frac = (pos - lo).unsqueeze(-1)
         lo = lo.long().unsqueeze(-1)
         out = torch.zeros(*y.shape, self.bins, device=y.device, dtype=y.dtype)

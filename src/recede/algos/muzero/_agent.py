@@ -51,20 +51,23 @@ class MuZero(Agent):
         config: a :class:`MuZeroConfig` (default: ``muzero_preset(env)``).
         run_dir: a run directory to write (config, metrics, checkpoints, replay); None keeps everything
             in memory.
-        resume: continue the run in ``run_dir`` from its last checkpoint (and all its stored games).
+        resume: continue the run in ``run_dir`` from its last checkpoint (and all its stored games); budgets in
+            ``overrides`` are applied, other changes refused (:func:`~recede.algos.resume_config`).
         tensorboard: also log to ``run_dir/tb``.
+        preset: the preset's name, recorded in ``config.json``.
+        **overrides: settings replacing the config's.
     """
 
     algo = "muzero"
 
     def __init__(self, env: str | None = None, *, config: MuZeroConfig | None = None,
                  run_dir: str | os.PathLike | None = None, resume: bool = False, tensorboard: bool = True,
-                 preset: str | None = None) -> None:
+                 preset: str | None = None, **overrides: Any) -> None:
         if config is None and not resume:
             if env is None:
                 raise ValueError("MuZero needs env or config")
             config = muzero_preset(env)
-        changes = {"env": env} if env is not None else {}
+        changes = {**({"env": env} if env is not None else {}), **overrides}
         self.run, config = open_run(run_dir, algo=self.algo, config_cls=MuZeroConfig, config=config, changes=changes,
                                     resume=resume, tensorboard=tensorboard, preset=preset)
         self.config = c = config

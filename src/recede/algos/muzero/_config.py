@@ -167,6 +167,6 @@ def muzero_preset(env: str, preset: str = "default", *, seed: int = 0, **overrid
         raise ValueError(f"env must be one of {', '.join(MUZERO_PRESETS)} for a MuZero preset, got {env!r}")
     if preset not in MUZERO_PRESETS[env]:
         raise ValueError(f"preset must be one of {', '.join(MUZERO_PRESETS[env])}, got {preset!r}")
-    return MuZeroConfig(env=env, seed=seed, **{**MUZERO_PRESETS[env][preset], **overrides})
+    return MuZeroConfig(env=env, seed=seed, **MUZERO_PRESETS[env][preset]).replace(**overrides)
 
 
