@@ -146,7 +146,7 @@ MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # pUCT, not Gumbel: with two actions, Gumbel's min-max rescaled Q turns every improved policy
         # into a near one-hot on whichever Q is higher, however slightly (noisy policy targets); and
         # gamma 0.997: at 0.97 the cart drifts off the track at ~220 steps, beyond the value's horizon;
-        # value reanalyse: with the stored root values as bootstraps seed 1 stalled at 340-413 (benchmarks/README)
+        # value reanalyse: with the stored root values as bootstraps one seed stalled (benchmarks/README)
         "default": dict(discount=0.997, num_envs=8, env_steps=30_000, search="muzero",
                         num_simulations=25, max_considered_actions=2, eval_simulations=32, unroll_steps=5,
                         td_steps=10, batch_size=256, lr=1e-3, lr_schedule="cosine", updates_per_step=0.5,

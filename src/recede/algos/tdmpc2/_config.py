@@ -39,8 +39,8 @@ class TDMPC2Config(RecipeConfig):
         entropy_coef: weight of the policy's entropy bonus.
         tau: EMA rate of the target Q heads (and of the Q scale of the policy loss); TD-MPC2's 0.01. The
             ``small`` preset uses 0.05: its 20k-step budget is 10k updates, after which the value at 0.01 has
-            propagated to about a third of the return (cartpole-balance: 66–97 predicted against ~180 measured),
-            too little to see rewards beyond the 3-step horizon (benchmarks/README §6).
+            propagated to only part of the return, too little to see rewards beyond the 3-step horizon (measured
+            in benchmarks/README §6).
         discount: ``γ`` (``None``: TD-MPC2's heuristic from the episode length, see :func:`heuristic_discount`).
         samples, policy_samples, elites, iterations: MPPI's budget (TD-MPC2: 512, 24, 64, 6).
         temperature: MPPI's ``λ`` (weights ``∝ exp(R/λ)``): TD-MPC2's 0.5 multiplier is 2.0 here.
@@ -48,14 +48,12 @@ class TDMPC2Config(RecipeConfig):
         std_min_start: ``None`` keeps the floor at ``std_min`` (TD-MPC2). Otherwise the floor starts here and falls
             linearly to ``std_min`` over ``std_min_decay_steps`` env steps, in planning, in the exploration
             noise (the refit std) and in evaluation alike: TD-MPC's schedule is 0.5 → 0.05 over 25k agent
-            steps (100k env steps at its action repeat 4). On dm_control reacher-easy at 20k env steps it raised
-            the mean of 5 seeds from 496 to 597; on cartpole-balance it did not help (983 / 887 against 936 / 919
-            on two seeds, benchmarks/README §6), so the presets keep TD-MPC2's constant floor.
+            steps (100k env steps at its action repeat 4). It helped on dm_control reacher-easy and not on
+            cartpole-balance (benchmarks/README §6), so the presets keep TD-MPC2's constant floor.
         std_min_decay_steps: env steps over which the floor falls from ``std_min_start`` to ``std_min``.
         execute: ``"mean"`` acts with MPPI's weighted mean; ``"sample"`` with one elite drawn by its weight
             (TD-MPC2, also when evaluating). The mean is the default, with which the ``small`` preset's results
-            were measured; neither is clearly better (benchmarks/README §6, τ = 0.01: cartpole-balance 846 / 817
-            with the mean, 872 / 838 with sampled elites on the same two seeds).
+            were measured; neither was clearly better (benchmarks/README §6).
         explore: add ``std``-scaled Gaussian noise to executed actions while training.
         eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
         eval_episodes: episodes per periodic evaluation.
