@@ -21,6 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _provenance import provenance  # noqa: E402
+
 from recede.algos import MuZero, muzero_preset
 from recede.algos.muzero import evaluate_returns, play_vs_expert
 
@@ -67,7 +70,8 @@ def write(records: list[dict]) -> None:
     path = RESULTS / "muzero.json"
     old = json.loads(path.read_text()) if path.is_file() else {"runs": []}
     keep = [r for r in old.get("runs", []) if (r["env"], r["seed"]) not in {(x["env"], x["seed"]) for x in records}]
-    runs = keep + records
+    stamp = provenance()
+    runs = keep + [{"provenance": stamp, **r} for r in records]
     path.write_text(json.dumps({"machine": "2 shared CPU cores", "runs": runs}, indent=1) + "\n")
     lines = ["# MuZero (recede)", "", "| env | seed | env steps | updates | train wall (s) | result | target met | "
              "published |", "|---|---|---|---|---|---|---|---|"]

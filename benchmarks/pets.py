@@ -31,6 +31,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _provenance import provenance  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 
@@ -201,11 +204,13 @@ def main() -> None:
     if args.task is None:
         ap.error("--task is required unless --report")
     torch.set_num_threads(args.threads)
-    overrides = {}
-    for kv in args.set:
-        k, v = kv.split("=", 1)
-        overrides[k] = json.loads(v) if v[:1].isdigit() or v[:1] in "-[{" or v in ("true", "false") else v
-    out = run_task(args.task, args.seed, args.episodes, args.oracle, overrides)
+    from recede._settings import parse_settings
+
+    try:
+        overrides = parse_settings(args.set)
+    except ValueError as e:
+        ap.error(str(e))
+    out = {**run_task(args.task, args.seed, args.episodes, args.oracle, overrides), "provenance": provenance()}
     RESULTS.mkdir(exist_ok=True)
     custom = bool(overrides) or args.episodes is not None
     path = RESULTS / (f"custom_pets_{args.task}_s{args.seed}.json" if custom else f"pets_{args.task}_s{args.seed}.json")

@@ -72,6 +72,9 @@ from typing import Any
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _provenance import provenance  # noqa: E402
+
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 sys.path.insert(0, str(HERE))
@@ -563,7 +566,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(threads[0])
     obs = _start_obs(a.seed)
     res: dict[str, Any] = {
-        "machine": _machine(), "versions": _versions(),
+        "machine": _machine(), "versions": _versions(), "provenance": provenance("mbrl"),
         "settings": {"calls": calls, "warmup": warmup, "threads": threads, "quick": a.quick, "seed": a.seed,
                      "budgets": budgets, "family": a.family, "propagation": a.propagation, "env": ENV,
                      "start_obs": obs.tolist()},

@@ -49,6 +49,9 @@ sys.path.insert(0, str(HERE))
 
 import _peers  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _provenance import provenance  # noqa: E402
+
 RESULTS = HERE / "results"
 
 # entries per workload: (key, kwargs for the factory)
@@ -340,6 +343,7 @@ def main(argv=None) -> int:
         log(f"recede not importable ({e}); running the peers only")
 
     results = {"machine": machine_info(), "versions": versions(),
+               "provenance": provenance("pytorch-mppi", "torchrl", "tensordict", "mbrl"),
                "settings": {"calls": calls, "warmup": warmup, "threads": a.threads, "quick": a.quick,
                             "only": only, "seeds": seeds, "steps": steps},
                "notes": dict(_peers.NOTES), "speed": {}}

@@ -38,11 +38,15 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _provenance import provenance  # noqa: E402
 
 from recede._io import atomic_write_json, load_checkpoint
 from recede._settings import parse_settings
@@ -123,6 +127,7 @@ def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | 
         "rows": [{k: v for k, v in r.items()} for r in rows],
         "machine": {"cpu": platform.processor() or platform.machine(), "threads": threads, "torch": torch.__version__,
                     "device": device},
+        "provenance": provenance(),
     }
 
 
