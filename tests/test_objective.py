@@ -351,3 +351,34 @@ def test_compiled_objective_equals_eager(pendulum) -> None:
     compiled_obj = Objective(pendulum, horizon=5, discount=0.95, terminal_value=value, compile=True)
     assert compiled_obj.compiled
     torch.testing.assert_close(compiled_obj.bind(s0)(acts), eager, rtol=1e-5, atol=1e-5)
+
+
+def _mlp_model() -> FunctionModel:
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(6, 64), torch.nn.SiLU(), torch.nn.Linear(64, 4))
+
+    def step(s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return s + 0.1 * torch.tanh(net(torch.cat([s, a], -1)))
+
+    def reward(s: torch.Tensor, a: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
+        return -(s2 ** 2).sum(-1) - 0.1 * (a ** 2).sum(-1)
+
+    return FunctionModel(step=step, reward=reward)
+
+
+def test_bfloat16_precision_gives_float32_returns_close_to_float32() -> None:
+    model = _mlp_model()
+    state = torch.randn(3, 4, generator=torch.Generator().manual_seed(1))
+    actions = torch.rand(3, 50, 10, 2, generator=torch.Generator().manual_seed(2)) * 2 - 1
+    exact = Objective(model, horizon=10, discount=0.99).bind(state)(actions)
+    low = Objective(model, horizon=10, discount=0.99, precision="bfloat16").bind(state)(actions)
+    assert low.dtype == torch.float32 and low.shape == (3, 50)
+    assert not torch.equal(low, exact)  # the products really ran in bfloat16
+    assert torch.allclose(low, exact, rtol=0.02, atol=0.05)
+    # the planner's choice barely moves: the best candidate under bfloat16 is near-best in float32
+    assert exact.gather(1, low.argmax(1, keepdim=True)).squeeze(1).ge(exact.max(1).values - 0.05).all()
+
+
+def test_precision_is_checked() -> None:
+    with pytest.raises(ValueError, match="precision"):
+        Objective(_mlp_model(), horizon=3, precision="float16")

@@ -68,6 +68,8 @@ class PETSConfig(RecipeConfig):
         particles: ``P`` particles per candidate.
         discount: ``γ`` of the planned return.
         uncertainty_penalty: ``λ`` times the ensemble's disagreement is subtracted per imagined step.
+        precision: ``"float32"`` or ``"bfloat16"``: the arithmetic of planning's rollouts through the ensemble
+            (:class:`~recede.objectives.Objective`); training stays float32.
     """
 
     env: str
@@ -96,6 +98,7 @@ class PETSConfig(RecipeConfig):
     particles: int = 5
     discount: float = 1.0
     uncertainty_penalty: float = 0.0
+    precision: str = "float32"
 
     RECIPE: ClassVar[str] = "PETS"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("episodes",)
@@ -200,7 +203,7 @@ class PETS(Agent):
                                     elites=c.planner_elites, action_low=self.action_low,
                                     action_high=self.action_high, seed=c.seed)
         self.mpc = MPC(self.model, self.planner, discount=c.discount, particles=c.particles,
-                       uncertainty_penalty=c.uncertainty_penalty)
+                       uncertainty_penalty=c.uncertainty_penalty, precision=c.precision)
         self.buffer = ReplayBuffer(None if self.run is None else self.run.replay_dir)
         self.fitted_on = 0  # transitions the model was last fitted on
         self.nonfinite = 0  # rollouts with a non-finite return in every search so far

@@ -54,7 +54,8 @@ class MPC:
     Args:
         model: the world model.
         planner: a shooting planner (``init``/``plan``/``shift``) whose bounds fit the environment.
-        discount, terminal_value, uncertainty_penalty, particles, compile: the objective's settings.
+        discount, terminal_value, uncertainty_penalty, particles, compile, precision: the objective's settings
+            (:class:`~recede.objectives.Objective`).
         obs_ndim: rank of one observation (1 for vectors, 3 for images).
         warm_start: start each step's search from the shifted last plan (``planner.shift``); ``False``
             starts every step afresh (``planner.init``), which can help a myopic planner that would
@@ -72,6 +73,7 @@ class MPC:
         uncertainty_penalty: float = 0.0,
         particles: int = 1,
         compile: bool = False,
+        precision: str = "float32",
         obs_ndim: int = 1,
         warm_start: bool = True,
         device: torch.device | str = "cpu",
@@ -82,7 +84,8 @@ class MPC:
                                 f"{type(planner).__name__} lacks {name}")
         self.model, self.planner = model, planner
         self.objective = Objective(model, horizon=planner.horizon, discount=discount, terminal_value=terminal_value,
-                                   uncertainty_penalty=uncertainty_penalty, particles=particles, compile=compile)
+                                   uncertainty_penalty=uncertainty_penalty, particles=particles, compile=compile,
+                                   precision=precision)
         self.obs_ndim, self.warm_start, self.device = obs_ndim, warm_start, torch.device(device)
         self.reset()
 

@@ -50,6 +50,9 @@ class Trajectory:
     returns: torch.Tensor
 
 
+_PRECISIONS = ("float32", "bfloat16")
+
+
 class Objective:
     """Discounted predicted return of action sequences under a world model.
 
@@ -64,6 +67,10 @@ class Objective:
         particles: ``P``, rollouts per candidate (for stochastic models); returns are averaged.
         compile: fuse the horizon loop with ``torch.compile`` (worth it for small models where Python
             overhead dominates; the first call at each new shape pays the compile time).
+        precision: ``"float32"`` (the default) or ``"bfloat16"``: the rollout runs under ``torch.autocast`` in
+            bfloat16, so a network model's matrix products use the CPU's AMX / the GPU's tensor cores; the
+            return is accumulated and handed back in float32. For learned (network) models; an exact
+            oracle's elementwise arithmetic gains nothing from it.
     """
 
     def __init__(
@@ -76,7 +83,10 @@ class Objective:
         uncertainty_penalty: float = 0.0,
         particles: int = 1,
         compile: bool = False,
+        precision: str = "float32",
     ) -> None:
+        if precision not in _PRECISIONS:
+            raise ValueError(f"precision must be one of {', '.join(_PRECISIONS)}, got {precision!r}")
         if not hasattr(model, "step") or not hasattr(model, "reward"):
             raise TypeError("Objective: model must provide step(state, action) and reward(state, action, next)")
         if not isinstance(horizon, int) or horizon < 1:
@@ -100,8 +110,20 @@ class Objective:
             raise TypeError(f"terminal_value must be True, False or a callable, got {terminal_value!r}")
         self._terminated = getattr(model, "terminated", None)
         self._uncertainty = getattr(model, "uncertainty", None) if uncertainty_penalty > 0 else None
-        self._returns = torch.compile(self._rollout_returns) if compile else self._rollout_returns
+        rollout = self._rollout_returns if precision == "float32" else self._autocast(self._rollout_returns)
+        self._returns = torch.compile(rollout) if compile else rollout
         self.compiled = compile
+        self.precision = precision
+
+    @staticmethod
+    def _autocast(fn: Callable[[State, torch.Tensor], torch.Tensor]) -> Callable[[State, torch.Tensor], torch.Tensor]:
+        """``fn`` run under bfloat16 autocast on the actions' device, its returns cast back to float32."""
+
+        def run(state: State, actions: torch.Tensor) -> torch.Tensor:
+            with torch.autocast(device_type=actions.device.type, dtype=torch.bfloat16):
+                return fn(state, actions).float()
+
+        return run
 
     @property
     def has_policy(self) -> bool:

@@ -104,7 +104,8 @@ class TDMPC2(Agent):
         self.model = TDMPC2Model(self.model_config, device=self.device, seed=c.seed)
         self.model.eval()
         self.planner = tdmpc2_planner(c, self.action_dim)
-        self.mpc = MPC(self.model, self.planner, discount=self.discount, compile=c.compile, device=self.device)
+        self.mpc = MPC(self.model, self.planner, discount=self.discount, compile=c.compile, device=self.device,
+                       precision=c.precision)
         self.optim = torch.optim.Adam([
             {"params": self.model.encoder_parameters(), "lr": c.lr * c.enc_lr_scale},
             {"params": self.model.model_parameters(), "lr": c.lr},

@@ -60,6 +60,8 @@ class TDMPC2Config(RecipeConfig):
         final_eval_episodes: noise-free episodes of the evaluation that ends training (the figure a run reports:
             TD-MPC2's protocol is 10; 0: none).
         compile: ``torch.compile`` the planning rollout and the update (GPU; the first calls pay compile time).
+        precision: ``"float32"`` or ``"bfloat16"``: the arithmetic of planning's latent rollouts (training stays
+            float32).
         checkpoint_every: write ``checkpoints/latest`` every this many episodes (1: after each).
     """
 
@@ -99,6 +101,7 @@ class TDMPC2Config(RecipeConfig):
     eval_episodes: int = 1
     final_eval_episodes: int = 10
     compile: bool = False
+    precision: str = "float32"
     checkpoint_every: int = 1
 
     RECIPE: ClassVar[str] = "TD-MPC2"
