@@ -247,19 +247,7 @@ class MuZero(Agent):
         step and ``{"event": "report", ...}`` with each metrics row.
         """
         c = self.config
-        B, A = c.num_envs, self.num_actions
-        envs = [make_discrete_env(c.env, c.max_episode_steps) for _ in range(B)]
-        seed0 = c.seed * 100_003 + self.games
-        cur: list[dict[str, list]] = []
-        obs = np.zeros((B, *self.obs_shape), np.float32)
-        legal = np.ones((B, A), bool)
-        for i, e in enumerate(envs):
-            o, info = e.reset(seed=seed0 + i)
-            obs[i], legal[i] = o, legal_mask(info, A)
-            cur.append({"obs": [o], "action": [], "reward": [], "policy": [], "value": []})
-        next_seed = seed0 + B
-        returns: list[float] = []
-        lengths: list[int] = []
+        play = _SelfPlay(self)
         losses: list[float] = []
         start = time.perf_counter()
         t0 = self.train_seconds
@@ -269,79 +257,60 @@ class MuZero(Agent):
             if c.max_minutes is not None and self.train_seconds >= 60.0 * c.max_minutes:
                 stopped_by = "max_minutes"
                 break
-            res = self.search(obs, legal, training=True)
-            acts = res.action.numpy()
-            if c.explore_moves is not None:
-                late = np.array([len(g["action"]) >= c.explore_moves for g in cur])
-                if late.any():  # the noise-free best: the top improved policy among the most visited
-                    visits = res.visit_counts
-                    top = visits == visits.max(dim=1, keepdim=True).values
-                    best = res.action_weights.masked_fill(~top, -1.0).argmax(dim=1).numpy()
-                    acts = np.where(late, best, acts)
-            pol = res.action_weights.numpy()
-            rv = res.root_value.numpy()
-            done_rows = []
-            for i, e in enumerate(envs):
-                o, r, term, trunc, info = e.step(int(acts[i]))
-                g = cur[i]
-                g["action"].append(int(acts[i]))
-                g["reward"].append(float(r))
-                g["policy"].append(pol[i])
-                g["value"].append(float(rv[i]))
-                g["obs"].append(o)
-                if term or trunc:
-                    done_rows.append((i, bool(term)))
-                else:
-                    obs[i], legal[i] = o, legal_mask(info, A)
-            self.env_steps += B
-            if done_rows:
-                final = np.stack([cur[i]["obs"][-1] for i, _ in done_rows]).astype(np.float32)
-                with torch.no_grad():
-                    self.net.eval()
-                    boot = self.net.root(torch.from_numpy(final))[1].numpy()
-                for (i, term), bv in zip(done_rows, boot, strict=True):
-                    g = cur[i]
-                    self.replay.add(np.stack(g["obs"]), np.array(g["action"]), np.array(g["reward"]),
-                                    np.stack(g["policy"]), np.array(g["value"] + [0.0 if term else float(bv)]),
-                                    terminated=term)
-                    self.games += 1
-                    returns.append(float(np.sum(g["reward"])))
-                    lengths.append(len(g["action"]))
-                    o, info = envs[i].reset(seed=next_seed)
-                    next_seed += 1
-                    obs[i], legal[i] = o, legal_mask(info, A)
-                    cur[i] = {"obs": [o], "action": [], "reward": [], "policy": [], "value": []}
-            if self.env_steps >= c.warmup_steps and len(self.replay) > 0:
-                self._update_credit += c.updates_per_step * B
-                while self._update_credit >= 1.0:
-                    self._update_credit -= 1.0
-                    info = self.update()
-                    losses.append(info["loss"])
-                    self.last = info
+            res = self.search(play.obs, play.legal, training=True)
+            play.store(play.step(self._self_play_actions(res, play.moves_made()), res))
+            self.env_steps += c.num_envs
+            losses += self._learn_from_replay()
             self.train_seconds = t0 + time.perf_counter() - start
             if callback is not None:
                 callback({"event": "step", "env_steps": self.env_steps, "updates": self.updates,
                           "games": self.games, "loss": self.last.get("loss", float("nan")),
-                          "return": float(np.mean(returns[-50:])) if returns else float("nan"),
+                          "return": float(np.mean(play.returns[-50:])) if play.returns else float("nan"),
                           "steps_per_s": self.env_steps / max(self.train_seconds, 1e-9)})
             if self.env_steps >= next_report or self.env_steps >= c.env_steps:
                 next_report = (self.env_steps // c.report_every + 1) * c.report_every
-                row = self._report(returns, lengths, losses)
-                returns, lengths, losses = [], [], []
+                row = self._report(play.returns, play.lengths, losses)
+                play.returns, play.lengths, losses = [], [], []
                 if callback is not None:
                     callback({"event": "report", **row})
-        for e in envs:
-            e.close()
+        play.close()
         reported = self.run.rows[-1] if self.run is not None and self.run.rows else self.last_row
         if reported is not None and reported.get("env_steps") == self.env_steps:
             row = dict(reported)  # nothing new since the last report (or a resumed run that was complete)
         else:
-            row = self._report(returns, lengths, losses)
+            row = self._report(play.returns, play.lengths, losses)
             if callback is not None:
                 callback({"event": "report", **row})
         if self.run is not None:
             self.run.close()
         return {**row, "stopped_by": stopped_by}
+
+    def _self_play_actions(self, res: SearchResult, moves_made: np.ndarray) -> np.ndarray:
+        """``[B]`` moves to play: the training search's (noisy) sample, or after ``explore_moves`` plies of a game
+        its noise-free best (the top improved policy among the most visited)."""
+        acts = res.action.numpy()
+        c = self.config
+        if c.explore_moves is not None:
+            late = moves_made >= c.explore_moves
+            if late.any():
+                visits = res.visit_counts
+                top = visits == visits.max(dim=1, keepdim=True).values
+                best = res.action_weights.masked_fill(~top, -1.0).argmax(dim=1).numpy()
+                acts = np.where(late, best, acts)
+        return acts
+
+    def _learn_from_replay(self) -> list[float]:
+        """The updates this batched step has earned (``updates_per_step`` per env step, after the warm-up)."""
+        c = self.config
+        losses: list[float] = []
+        if self.env_steps >= c.warmup_steps and len(self.replay) > 0:
+            self._update_credit += c.updates_per_step * c.num_envs
+            while self._update_credit >= 1.0:
+                self._update_credit -= 1.0
+                info = self.update()
+                losses.append(info["loss"])
+                self.last = info
+        return losses
 
     def _report(self, returns: list[float], lengths: list[int], losses: list[float]) -> dict[str, Any]:
         row: dict[str, Any] = {"env_steps": self.env_steps, "updates": self.updates, "games": self.games,
@@ -437,3 +406,77 @@ def _load_run(path: str | os.PathLike, **_: Any) -> MuZero:
 
 register_recipe("muzero", _load_run)
 
+
+class _SelfPlay:
+    """``B`` self-play games played side by side: their envs, current observations ``obs [B, ...]`` and legal
+    moves ``legal [B, A]``, the game records being collected, and the finished games' returns and lengths."""
+
+    def __init__(self, agent: MuZero) -> None:
+        c = agent.config
+        self.agent, self.A = agent, agent.num_actions
+        self.envs = [make_discrete_env(c.env, c.max_episode_steps) for _ in range(c.num_envs)]
+        seed0 = c.seed * 100_003 + agent.games
+        self.obs = np.zeros((c.num_envs, *agent.obs_shape), np.float32)
+        self.legal = np.ones((c.num_envs, self.A), bool)
+        self.games: list[dict[str, list]] = []
+        for i, e in enumerate(self.envs):
+            o, info = e.reset(seed=seed0 + i)
+            self.obs[i], self.legal[i] = o, legal_mask(info, self.A)
+            self.games.append(self._fresh(o))
+        self.next_seed = seed0 + c.num_envs
+        self.returns: list[float] = []
+        self.lengths: list[int] = []
+
+    @staticmethod
+    def _fresh(obs: np.ndarray) -> dict[str, list]:
+        return {"obs": [obs], "action": [], "reward": [], "policy": [], "value": []}
+
+    def moves_made(self) -> np.ndarray:
+        """``[B]`` plies played so far in each current game."""
+        return np.array([len(g["action"]) for g in self.games])
+
+    def step(self, acts: np.ndarray, res: SearchResult) -> list[tuple[int, bool]]:
+        """Play ``acts [B]`` and record them with the search's policy and root value; returns the finished games
+        as ``(row, terminated)``."""
+        pol, rv = res.action_weights.numpy(), res.root_value.numpy()
+        done_rows = []
+        for i, e in enumerate(self.envs):
+            o, r, term, trunc, info = e.step(int(acts[i]))
+            g = self.games[i]
+            g["action"].append(int(acts[i]))
+            g["reward"].append(float(r))
+            g["policy"].append(pol[i])
+            g["value"].append(float(rv[i]))
+            g["obs"].append(o)
+            if term or trunc:
+                done_rows.append((i, bool(term)))
+            else:
+                self.obs[i], self.legal[i] = o, legal_mask(info, self.A)
+        return done_rows
+
+    def store(self, done_rows: list[tuple[int, bool]]) -> None:
+        """Put the finished games into the replay (a truncated game bootstraps from the network's value of its
+        last position) and start new ones in their rows."""
+        if not done_rows:
+            return
+        agent = self.agent
+        final = np.stack([self.games[i]["obs"][-1] for i, _ in done_rows]).astype(np.float32)
+        with torch.no_grad():
+            agent.net.eval()
+            boot = agent.net.root(torch.from_numpy(final))[1].numpy()
+        for (i, term), bv in zip(done_rows, boot, strict=True):
+            g = self.games[i]
+            agent.replay.add(np.stack(g["obs"]), np.array(g["action"]), np.array(g["reward"]),
+                             np.stack(g["policy"]), np.array(g["value"] + [0.0 if term else float(bv)]),
+                             terminated=term)
+            agent.games += 1
+            self.returns.append(float(np.sum(g["reward"])))
+            self.lengths.append(len(g["action"]))
+            o, info = self.envs[i].reset(seed=self.next_seed)
+            self.next_seed += 1
+            self.obs[i], self.legal[i] = o, legal_mask(info, self.A)
+            self.games[i] = self._fresh(o)
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()
