@@ -59,6 +59,8 @@ def test_train_ends_with_its_evaluation_in_the_json_line_and_config(runs, name):
         assert record["eval_return"] is not None and np.isfinite(record["eval_return"])
     config = json.loads((run / "config.json").read_text())
     assert config["algo"] in name and config["preset"] == "debug" and "config" in config
+    for part in ("metrics.csv", "plots/learning_curve.png", "checkpoints/latest/weights.safetensors"):
+        assert (run / part).stat().st_size > 100, part
 
 
 @pytest.mark.parametrize("name", list(TRAIN))

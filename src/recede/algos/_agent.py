@@ -26,7 +26,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Agent", "EvalResult", "NonFiniteLossError", "check_finite_losses", "default_run_dir"]
+__all__ = ["Agent", "EvalResult", "NonFiniteLossError", "check_finite_losses", "default_run_dir", "read_saved_agent"]
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -117,6 +117,17 @@ class Agent(abc.ABC):
     def load(cls, path: str | os.PathLike, **kwargs: Any) -> Agent:
         """Rebuild an agent from :meth:`save`'s folder or a run directory's latest checkpoint."""
 
+    def _plot(self, rows: list[dict[str, Any]] | None = None, *, key: str = "ret", ylabel: str = "episode return",
+              reference: float | None = None) -> None:
+        """Write the run's ``plots/learning_curve.png`` (``row[key]`` against env steps)."""
+        run = getattr(self, "run", None)
+        if run is None:
+            return
+        from recede.algos._plots import plot_learning_curve
+
+        plot_learning_curve(run.plots_dir / "learning_curve.png", run.rows if rows is None else rows, key=key,
+                            ylabel=ylabel, title=f"{type(self).__name__} on {self.env_name}", reference=reference)
+
     def close(self) -> None:
         """Release files the agent holds open (its run's TensorBoard writer)."""
         run = getattr(self, "run", None)
@@ -165,6 +176,20 @@ class Agent(abc.ABC):
         env.close()
         self.reset()
         return EvalResult(tuple(returns), tuple(lengths), sum(lengths) * repeat, repeat, out)
+
+
+def read_saved_agent(path: str | os.PathLike, algo: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``(tensors, state)`` of an agent saved with ``save`` in folder ``path``, or of a run directory's latest
+    checkpoint; raises ``ValueError`` when it is another recipe's."""
+    from recede._io import load_checkpoint
+
+    path = Path(path)
+    if (path / "config.json").is_file():  # a run directory
+        path = path / "checkpoints" / "latest"
+    tensors, state = load_checkpoint(path)
+    if state.get("algo", algo) != algo:
+        raise ValueError(f"{path} is a {state.get('algo')!r} checkpoint, not a {algo!r} one")
+    return tensors, state
 
 
 def default_run_dir(algo: str, env: str) -> str:

@@ -21,8 +21,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from recede._io import load_checkpoint, save_checkpoint
-from recede.algos._agent import Agent, NonFiniteLossError
+from recede._io import save_checkpoint
+from recede.algos._agent import Agent, NonFiniteLossError, read_saved_agent
 from recede.algos._config import RecipeConfig
 from recede.algos._run import open_run, register_recipe
 from recede.control import MPC
@@ -388,13 +388,6 @@ class PETS(Agent):
         assert len(rebuilt) == len(complete)
         self.run.set_rows(rebuilt)
 
-    def _plot(self, reference: float | None = None) -> None:
-        assert self.run is not None
-        from recede.algos._plots import plot_learning_curve
-
-        plot_learning_curve(self.run.plots_dir / "learning_curve.png", self.run.rows,
-                            title=f"PETS on {self.config.env}", reference=reference)
-
     def save(self, path: str | os.PathLike) -> Path:
         """Write the agent (ensemble weights as safetensors, settings as JSON) to folder ``path``."""
         return save_checkpoint(path, self.model.state_dict(), self._state())
@@ -406,12 +399,7 @@ class PETS(Agent):
         The agent plans exactly as the saved one did after ``reset()``. ``env`` defaults to a fresh
         ``recede.envs.make`` of the saved task.
         """
-        path = Path(path)
-        if (path / "config.json").is_file():  # a run directory
-            path = path / "checkpoints" / "latest"
-        tensors, state = load_checkpoint(path)
-        if state.get("algo") != "pets":
-            raise ValueError(f"{path} is not a PETS checkpoint (algo={state.get('algo')!r})")
+        tensors, state = read_saved_agent(path, cls.algo)
         config = PETSConfig.from_dict(state["config"])
         agent = cls(env if env is not None else config.env, config=config)
         agent.model.load_state_dict(tensors)

@@ -15,8 +15,10 @@ __all__ = ["plot_learning_curve"]
 
 def plot_learning_curve(path: str | os.PathLike, rows: Sequence[dict[str, Any]], *, title: str = "",
                         reference: float | None = None, reference_label: str = "oracle-model MPC",
-                        curves: dict[str, Sequence[Sequence[float]]] | None = None) -> None:
-    """Episode return against environment steps (seed episodes marked), with an optional reference line.
+                        curves: dict[str, Sequence[Sequence[float]]] | None = None, key: str = "ret",
+                        ylabel: str = "return") -> None:
+    """``row[key]`` (the episode return) against environment steps (seed episodes marked), with an optional
+    reference line.
 
     ``curves`` (optional) maps a label to several seeds' return-per-episode lists, drawn as mean ± range.
     """
@@ -28,9 +30,9 @@ def plot_learning_curve(path: str | os.PathLike, rows: Sequence[dict[str, Any]],
     fig, ax = plt.subplots(figsize=(7, 4))
     if rows:
         steps = np.array([float(r["env_steps"]) for r in rows])
-        rets = np.array([float(r["ret"]) for r in rows])
+        rets = np.array([float(r[key]) if r.get(key) is not None else np.nan for r in rows])
         seed = np.array([r.get("kind") == "seed" for r in rows])
-        ax.plot(steps, rets, "-o", label="episode return", ms=4)
+        ax.plot(steps, rets, "-o", label=ylabel, ms=4)
         if seed.any():
             ax.plot(steps[seed], rets[seed], "s", color="grey", label="random seed episodes")
     for label, runs in (curves or {}).items():
@@ -42,7 +44,7 @@ def plot_learning_curve(path: str | os.PathLike, rows: Sequence[dict[str, Any]],
     if reference is not None:
         ax.axhline(reference, ls="--", color="k", label=reference_label)
     ax.set_xlabel("environment steps" if not curves else "episode")
-    ax.set_ylabel("return")
+    ax.set_ylabel(ylabel)
     ax.legend(fontsize=8)
     if title:
         ax.set_title(title)

@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from recede._io import load_checkpoint, save_checkpoint
-from recede.algos._agent import Agent, EvalResult, check_finite_losses
+from recede._io import save_checkpoint
+from recede.algos._agent import Agent, EvalResult, check_finite_losses, read_saved_agent
 from recede.algos._run import open_run, register_recipe
 from recede.algos.muzero._config import MuZeroConfig, muzero_preset
 from recede.algos.muzero._envs import legal_mask, make_discrete_env
@@ -325,6 +325,11 @@ class MuZero(Agent):
         if self.run is not None:
             self.run.log(row, step=self.env_steps)
             self.save_checkpoint()
+            if self.is_board_game:
+                self._plot([{**r, "lost": r.get("first_losses", 0) + r.get("second_losses", 0)}
+                            for r in self.run.rows], key="lost", ylabel="games lost to the expert (both sides)")
+            else:
+                self._plot(key="eval_return", ylabel="evaluation return")
         return row
 
     # ------------------------------------------------------------------------------ evaluation
@@ -354,7 +359,7 @@ class MuZero(Agent):
         groups = []
         for g in self.optim.state_dict()["param_groups"]:
             groups.append({k: (list(v) if isinstance(v, tuple) else v) for k, v in g.items()})
-        return {"env_steps": self.env_steps, "updates": self.updates, "games": self.games,
+        return {"algo": self.algo, "env_steps": self.env_steps, "updates": self.updates, "games": self.games,
                 "train_seconds": self.train_seconds, "update_credit": self._update_credit,
                 "rng": self.rng.bit_generator.state, "param_groups": groups, "config": self.config.to_dict(),
                 "net": self.net_config.to_dict()}
@@ -391,9 +396,7 @@ class MuZero(Agent):
     @classmethod
     def load(cls, path: str | os.PathLike, **_: Any) -> MuZero:
         """Rebuild a trained agent from a run directory or a checkpoint folder (no training state needed)."""
-        path = Path(path)
-        ckpt = path / "checkpoints" / "latest" if (path / "config.json").is_file() else path
-        tensors, state = load_checkpoint(ckpt)
+        tensors, state = read_saved_agent(path, cls.algo)
         agent = cls(config=MuZeroConfig.from_dict(state["config"]))
         agent._load_state(tensors, state)
         agent.net.eval()

@@ -36,8 +36,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from recede._io import load_checkpoint, save_checkpoint
-from recede.algos._agent import Agent, check_finite_losses
+from recede._io import save_checkpoint
+from recede.algos._agent import Agent, check_finite_losses, read_saved_agent
 from recede.algos._run import open_run, optimizer_tensors, register_recipe, restore_optimizer
 from recede.algos.tdmpc2._config import TDMPC2Config, _make_env, heuristic_discount, tdmpc2_planner, tdmpc2_preset
 from recede.algos.tdmpc2._losses import RunningScale, policy_loss, tdmpc2_losses
@@ -261,7 +261,7 @@ class TDMPC2(Agent):
                     callback({"event": "eval", **erow})
             if self.run is not None and (self._episodes_done() % c.checkpoint_every == 0 or self.env_steps >= steps):
                 self._checkpoint()
-                self._plot()
+                self._plot([r for r in self.run.rows if r.get("kind") != "eval"])
         if self.env_steps >= self.config.steps and self.config.final_eval_episodes and \
                 self._final_eval_at != self.env_steps:
             self._final_evaluation(callback)
@@ -400,13 +400,6 @@ class TDMPC2(Agent):
             rows = list(state.get("metrics_rows", []))
         self.run.set_rows(rows)
 
-    def _plot(self) -> None:
-        assert self.run is not None
-        from recede.algos._plots import plot_learning_curve
-
-        train = [r for r in self.run.rows if r.get("kind") != "eval"]
-        plot_learning_curve(self.run.plots_dir / "learning_curve.png", train, title=f"TD-MPC2 on {self.config.env}")
-
     def save(self, path: str | os.PathLike) -> Path:
         """Write the agent (weights as safetensors, settings as JSON) to folder ``path``."""
         tensors, state = self._tensors_and_state(with_optim=False)
@@ -418,12 +411,7 @@ class TDMPC2(Agent):
 
         The agent plans exactly as the saved one did after ``reset()``.
         """
-        path = Path(path)
-        if (path / "config.json").is_file():
-            path = path / "checkpoints" / "latest"
-        tensors, state = load_checkpoint(path)
-        if state.get("algo") != "tdmpc2":
-            raise ValueError(f"{path} is not a TD-MPC2 checkpoint (algo={state.get('algo')!r})")
+        tensors, state = read_saved_agent(path, cls.algo)
         config = TDMPC2Config.from_dict(state["config"])
         agent = cls(env if env is not None else config.env, config=config, device=device)
         agent._load_tensors(tensors, state, with_optim=False)
