@@ -178,3 +178,20 @@ def test_nonfinite_rollouts_reach_the_metrics_and_plan(runs):
                                   "--max-steps", "3", "--samples", "16", "--horizon", "4", "--no-compile"])
     assert code == 0, text
     assert record["nonfinite"] == 0
+
+
+@pytest.mark.parametrize("name", list(TRAIN))
+def test_the_agent_protocol_acts_on_one_observation_and_on_a_batch(runs, name):
+    from recede.algos import Agent, load_agent
+
+    agent = load_agent(runs[name][0])
+    assert isinstance(agent, Agent) and agent.env_name in TRAIN[name]
+    env = agent.make_env()
+    obs, info = env.reset(seed=0)
+    mask = info.get("action_mask")
+    one = agent.act(obs, action_mask=mask)
+    agent.reset(0)
+    batch = agent.act(np.stack([obs] * 3), action_mask=None if mask is None else np.stack([mask] * 3))
+    assert batch.shape[0] == 3 and batch.shape[1:] == np.shape(one)
+    assert env.action_space.contains(one.astype(env.action_space.dtype) if hasattr(one, "astype") else one)
+    env.close()
