@@ -166,9 +166,11 @@ class Objective:
             if self._terminated is not None:
                 # what the model imagines after a termination never reaches the return, not even as NaN
                 gain = torch.where(alive > 0, gain, torch.zeros_like(gain))
-            ret = ret + gamma_t * alive * gain
             if self._terminated is not None:
+                ret = ret + gamma_t * alive * gain
                 alive = alive * (1.0 - self._terminated(s_next).to(alive.dtype))
+            else:  # alive stays exactly 1: the same sum with two fewer kernels per step
+                ret = ret + gamma_t * gain
             gamma_t *= self.discount
             s = s_next
             if keep_states:
@@ -178,7 +180,7 @@ class Objective:
         v = self._value(s) if self._value is not None else ret.new_zeros(())
         if self._value is not None and self._terminated is not None:
             v = torch.where(alive > 0, v, torch.zeros_like(v))
-        ret = ret + gamma_t * alive * v
+        ret = ret + (gamma_t * alive * v if self._terminated is not None else gamma_t * v)
         returns = ret.mean(dim=2)
         returns = torch.where(torch.isfinite(returns), returns, torch.full_like(returns, float("-inf")))
         if not keep_states:
