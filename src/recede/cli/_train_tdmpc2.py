@@ -74,6 +74,13 @@ def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: b
                 live["loss"] = e.get("loss", float("nan"))
                 bar.console.print(f"episode {e['episode'] + 1} ({e['kind']}): return {e['ret']:.1f}, "
                                   f"{e['env_steps']} env steps, {e['agent_steps_per_s']:.1f} agent steps/s")
+            elif e["event"] == "final_eval_start":
+                live["eval_total"] = e["episodes"] * e["limit"]
+                bar.update(task, description=f"final evaluation, {e['episodes']} episodes", total=live["eval_total"],
+                           completed=0)
+            elif e["event"] == "eval_step":
+                bar.update(task, completed=e["episode"] * live["eval_total"] // max(c.final_eval_episodes, 1) + e["t"],
+                           info=f"episode {e['episode'] + 1}: return {e['return']:7.1f}")
             elif e["event"] == "eval":
                 live["eval"] = e["ret"]
                 bar.console.print(f"evaluation at {e['env_steps']} env steps: return {e['ret']:.1f}")

@@ -270,7 +270,11 @@ class TDMPC2(Agent):
     def _final_evaluation(self, callback: Callable[[dict[str, Any]], None] | None) -> None:
         """The evaluation that ends training (``final_eval_episodes`` noise-free episodes), logged as an eval row."""
         n = self.config.final_eval_episodes
-        rets = self.evaluate_returns(n)
+        if callback is not None:
+            callback({"event": "final_eval_start", "episodes": n, "limit": self.episode_limit})
+        step = None if callback is None else (
+            lambda ep, t, ret: callback({"event": "eval_step", "episode": ep, "t": t, "return": ret}))
+        rets = list(self.evaluate(n, seed=1_000_000, callback=step).returns)
         erow = dict(episode=max(self._episodes_done() - 1, 0), kind="eval", ret=float(np.mean(rets)), length=0,
                     env_steps=self.env_steps, agent_steps=self.agent_steps, eval_episodes=n, final=True)
         self._final_eval_at = self.env_steps
