@@ -83,7 +83,8 @@ def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: b
                            info=f"episode {e['episode'] + 1}: return {e['return']:7.1f}")
             elif e["event"] == "eval":
                 live["eval"] = e["ret"]
-                bar.console.print(f"evaluation at {e['env_steps']} env steps: return {e['ret']:.1f}")
+                what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
+                bar.console.print(f"{what} at {e['env_steps']} env steps: return {e['ret']:.1f}")
 
         rows = train_guarded(agent, lambda: agent.learn(total, callback=callback))
     wall = time.perf_counter() - start
