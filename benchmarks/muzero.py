@@ -5,9 +5,12 @@ Targets (issue 4): tic-tac-toe loses 0 of 100 games against perfect minimax as f
 player after <= 30 minutes of training on 2 cores; CartPole-v1 mean return >= 475 over 10 evaluation
 episodes within 30k environment steps. Wall time, env steps and seeds are recorded beside each figure.
 
-    python benchmarks/muzero.py --env tictactoe --minutes 25 --seeds 0
+    python benchmarks/muzero.py --env tictactoe --seeds 0
     python benchmarks/muzero.py --env CartPole-v1 --seeds 0 1 2
-    python benchmarks/muzero.py --env connect4 --minutes 60 --seeds 0   # no target: issue 4's "if time allows"
+    python benchmarks/muzero.py --env connect4 --seeds 0   # no target: issue 4's "if time allows"
+
+Each run trains for its preset's env-step budget (so its result does not depend on how busy the machine is);
+``--minutes`` adds a wall-time safety stop, and a run it cuts short is marked ``stopped_by``.
 """
 
 from __future__ import annotations
@@ -34,9 +37,9 @@ PUBLISHED = {"tictactoe": "LightZero MuZero vs its bot: ~0.8-0.9 win+draw rate a
 BOARDS = ("tictactoe", "connect4")
 
 
-def run_one(env: str, seed: int, minutes: float, out: Path | None, threads: int, env_steps: int | None) -> dict:
+def run_one(env: str, seed: int, minutes: float | None, out: Path | None, threads: int, env_steps: int | None) -> dict:
     torch.set_num_threads(threads)
-    overrides = {"max_minutes": minutes}
+    overrides: dict = {} if minutes is None else {"max_minutes": minutes}
     if env_steps is not None:
         overrides["env_steps"] = env_steps
     config = muzero_preset(env, "default", seed=seed, **overrides)
@@ -48,10 +51,11 @@ def run_one(env: str, seed: int, minutes: float, out: Path | None, threads: int,
         if e["event"] == "report":
             print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in e.items()}), flush=True)
 
-    agent.train(callback=cb)
+    summary = agent.train(callback=cb)
     wall = time.perf_counter() - start
     rec = {"env": env, "seed": seed, "env_steps": agent.env_steps, "updates": agent.updates, "games": agent.games,
            "train_wall_s": round(wall, 1), "threads": threads, "config": config.to_dict(),
+           "stopped_by": summary.get("stopped_by"),
            "run_dir": None if run_dir is None else str(run_dir)}
     if env in BOARDS:
         first = play_vs_expert(agent, 100, agent_first=True, seed=1000 + seed)
@@ -94,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", choices=["tictactoe", "connect4", "CartPole-v1"], default="tictactoe")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
-    p.add_argument("--minutes", type=float, default=25.0, help="training wall-time limit per run")
+    p.add_argument("--minutes", type=float, default=None, help="a wall-time safety stop per run (default: none)")
     p.add_argument("--env-steps", type=int, default=None, help="override the preset's env-step budget")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=None, help="keep run directories here")
