@@ -124,7 +124,7 @@ _BOARD_DEBUG: dict[str, Any] = dict(
 
 MUZERO_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "tictactoe": {
-        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=50_000,
+        "default": dict(zero_sum=True, discount=1.0, num_envs=32, env_steps=60_000,
                         search="gumbel", num_simulations=32, max_considered_actions=9, eval_simulations=50,
                         unroll_steps=5, td_steps=9, batch_size=128, lr=2e-3, lr_schedule="cosine",
                         updates_per_step=0.25, warmup_steps=2000, replay_capacity=50_000, value_loss_weight=1.0,
