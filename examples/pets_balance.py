@@ -1,9 +1,13 @@
 """PETS from scratch on continuous CartPole balance: a probabilistic ensemble, particles, iCEM.
 
-    python examples/pets_balance.py        # under a minute on 2 cores; here: 28, 129, 200, 200, 200, 200
+    python examples/pets_balance.py        # prints returns: [28.0, 129.0, 189.0, 200.0, 200.0, 196.0] (a few minutes)
 """
 
+import torch
+
 from recede import PETS, pets_preset
+
+torch.set_num_threads(1)  # as recede's CLI does by default: a second thread stalls whenever the other core is busy
 
 config = pets_preset("cartpole-balance")  # 5 members, TS-inf, 5 particles, iCEM, known reward
 agent = PETS("cartpole-balance", config=config, run_dir="runs/example-pets-balance")
