@@ -133,7 +133,9 @@ class MPC:
 
         The returned action is the one assumed executed at the next call's posterior update.
         """
-        x, _, _ = self._as_batch(obs)
+        return self._plan_batch(self._as_batch(obs)[0])
+
+    def _plan_batch(self, x: torch.Tensor) -> MPCResult:
         state = self._belief(x)
         result = self.planner.plan(self.objective.bind(state), self._warm)
         self._state = tree_map(lambda t: t.detach(), state)
@@ -145,7 +147,7 @@ class MPC:
 
     def act(self, obs: Any) -> Any:
         """The action for ``obs``: ``[A]`` for one env, ``[B, A]`` for a batch; NumPy in, NumPy out."""
-        _, batched, is_numpy = self._as_batch(obs)
-        action = self.plan(obs).action
+        x, batched, is_numpy = self._as_batch(obs)
+        action = self._plan_batch(x).action
         out = action if batched else action[0]
         return out.cpu().numpy() if is_numpy else out

@@ -169,8 +169,10 @@ class Objective:
             if self._terminated is not None:
                 ret = ret + gamma_t * alive * gain
                 alive = alive * (1.0 - self._terminated(s_next).to(alive.dtype))
-            else:  # alive stays exactly 1: the same sum with two fewer kernels per step
-                ret = ret + gamma_t * gain
+            elif t == 0:  # alive stays exactly 1 (and γ^0 = 1): the sum starts at the first gain
+                ret = gain.to(actions.dtype).expand(b, n, p)
+            else:  # one fused kernel per step: ret + γ^t·gain
+                ret = torch.add(ret, gain, alpha=gamma_t)
             gamma_t *= self.discount
             s = s_next
             if keep_states:
