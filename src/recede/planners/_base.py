@@ -148,6 +148,13 @@ class ShootingPlanner:
         eps = self._randn((mean.shape[0], n, *mean.shape[1:]), mean)
         return torch.addcmul(mean[:, None], std[:, None], eps, out=eps).clamp_(low, high)
 
+    def _gaussian_scaled(self, mean: torch.Tensor, std: torch.Tensor, n: int, scales: torch.Tensor) -> torch.Tensor:
+        """As :meth:`_gaussian`, with candidate ``i``'s std multiplied by ``scales[i]`` (``scales [n]``)."""
+        low, high = self._bounds(mean)
+        eps = self._randn((mean.shape[0], n, *mean.shape[1:]), mean)
+        eps.mul_(scales.to(eps)[None, :, None, None])
+        return torch.addcmul(mean[:, None], std[:, None], eps, out=eps).clamp_(low, high)
+
     def _finite_or(self, actions: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
         """Guarantee that no non-finite value reaches an action: replace it with ``fallback``'s."""
         return self.clip(torch.where(torch.isfinite(actions), actions, fallback))

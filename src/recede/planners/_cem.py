@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import torch
@@ -17,6 +18,7 @@ from recede.planners._base import (
     refit,
     take,
 )
+from recede.planners._scale import mixture_scales
 
 __all__ = ["CEM"]
 
@@ -33,6 +35,13 @@ class CEM(ShootingPlanner):
         min_std: floor on the std, scalar or ``[A]`` (keeps a little exploration).
         return_best: return the best sequence evaluated (exact predicted return); ``False`` returns
             the final mean, with the mean elite return of the last iteration as predicted return.
+        scale_mixture: fraction of the first iteration's samples whose std is scaled down, evenly in log
+            from 1 to ``1 / scale_range`` (:func:`~recede.planners._scale.mixture_scales`); 0 (the default)
+            draws them all at the warm start's std. With 0.1, a warm-started plan is refined at the scale
+            the problem needs rather than the bounds' (a large gain where the actions needed are a small
+            fraction of the bounds); it is opt-in because it commits more to the shifted plan, which cost a
+            little on Pendulum-v1 (benchmarks/README.md §1d).
+        scale_range: the smallest factor of the mixture is ``1 / scale_range``.
     """
 
     def __init__(
@@ -49,6 +58,8 @@ class CEM(ShootingPlanner):
         momentum: float = 0.0,
         min_std: float = 1e-3,
         return_best: bool = True,
+        scale_mixture: float = 0.0,
+        scale_range: float = 64.0,
         seed: int | None = 0,
         callback: Callback | None = None,
     ) -> None:
@@ -60,6 +71,9 @@ class CEM(ShootingPlanner):
         check_range("momentum", momentum, 0.0, 0.999)
         self.elites, self.momentum, self.min_std = elites, float(momentum), float(min_std)
         self.return_best = return_best
+        self.scale_mixture, self.scale_range = float(scale_mixture), float(scale_range)
+        scales = mixture_scales(samples, scale_mixture, scale_range)
+        self._first_draw = self._gaussian if scales is None else functools.partial(self._gaussian_scaled, scales=scales)
 
     @torch.no_grad()
     def plan(self, objective: Objective, state: GaussianState) -> PlanResult:
@@ -70,7 +84,7 @@ class CEM(ShootingPlanner):
         nonfinite = torch.zeros(b, dtype=torch.long, device=mean.device)
         elite_mean_return = None
         for i in range(self.iterations):
-            samples = self._gaussian(mean, std, self.samples)
+            samples = (self._first_draw if i == 0 else self._gaussian)(mean, std, self.samples)
             if i == 0:
                 samples[:, 0] = best.actions  # the shifted plan of the last step stays a candidate
             returns = self._evaluate(objective, samples)

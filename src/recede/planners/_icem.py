@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -10,6 +11,7 @@ import torch
 
 from recede._shapes import check_positive, check_range
 from recede.planners._base import BestTracker, Callback, Objective, PlanResult, ShootingPlanner, refit, take
+from recede.planners._scale import mixture_scales
 
 __all__ = ["ICEM", "ICEMState", "colored_noise"]
 
@@ -64,6 +66,10 @@ class ICEM(ShootingPlanner):
         keep_elites: fraction ``ξ`` of elites carried to the next iteration and (shifted) to the next step.
         momentum: ``α``: ``new = α·old + (1 − α)·elite statistics``.
         min_std: floor on the std.
+        scale_mixture, scale_range: as :class:`~recede.planners.CEM`'s: a fraction of the first
+            iteration's samples drawn at stds scaled down to ``1 / scale_range`` (0, the default: none;
+            0.1 took iCEM on the ±100 linear-quadratic problem from 2.9× to 1.16× the optimum and
+            benchmarks/README §2's Pendulum-v1 H 20 figure from −363.7 to −364.9).
 
     The shifted mean is evaluated as a candidate in the last iteration; the best sequence evaluated is
     returned (its return is exact).
@@ -85,6 +91,8 @@ class ICEM(ShootingPlanner):
         keep_elites: float = 0.3,
         momentum: float = 0.1,
         min_std: float = 1e-3,
+        scale_mixture: float = 0.0,
+        scale_range: float = 64.0,
         seed: int | None = 0,
         callback: Callback | None = None,
     ) -> None:
@@ -103,6 +111,9 @@ class ICEM(ShootingPlanner):
         self.momentum, self.min_std = float(momentum), float(min_std)
         self.populations = [max(int(samples * population_decay ** (-i)), 2 * elites, 1) for i in range(iterations)]
         self.populations = [min(p, samples) for p in self.populations]
+        self.scale_mixture, self.scale_range = float(scale_mixture), float(scale_range)
+        scales = mixture_scales(self.populations[0], scale_mixture, scale_range)
+        self._first_noise = self._noise if scales is None else functools.partial(self._scaled_noise, scales=scales)
 
     def init(self, batch_size: int, *, device: torch.device | str = "cpu",
              dtype: torch.dtype = torch.float32) -> ICEMState:
@@ -129,6 +140,9 @@ class ICEM(ShootingPlanner):
                           generator=self.generator(like.device), device=like.device, dtype=like.dtype)
         return e.transpose(2, 3)
 
+    def _scaled_noise(self, n: int, b: int, like: torch.Tensor, *, scales: torch.Tensor) -> torch.Tensor:
+        return self._noise(n, b, like).mul_(scales.to(like)[None, :, None, None])
+
     @torch.no_grad()
     def plan(self, objective: Objective, state: ICEMState) -> PlanResult:
         """Search: ``objective(actions [B,N,H,A]) -> [B,N]`` from warm start ``state``."""
@@ -138,7 +152,8 @@ class ICEM(ShootingPlanner):
         nonfinite = torch.zeros(b, dtype=torch.long, device=mean.device)
         evaluations = 0
         for i, n in enumerate(self.populations):
-            parts = [self.clip(mean[:, None] + std[:, None] * self._noise(n, b, mean)), carried[:, : self.kept]]
+            noise = (self._first_noise if i == 0 else self._noise)(n, b, mean)
+            parts = [self.clip(mean[:, None] + std[:, None] * noise), carried[:, : self.kept]]
             if i == self.iterations - 1:
                 parts.append(self.clip(mean)[:, None])
             samples = torch.cat(parts, dim=1)

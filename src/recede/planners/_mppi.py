@@ -2,36 +2,73 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 
 import torch
 
-from recede._shapes import check_positive
 from recede.planners._base import Callback, GaussianState, Objective, PlanResult, ShootingPlanner, take
+from recede.planners._scale import absolute_or_relative
 
-__all__ = ["MPPI", "mppi_weights"]
+__all__ = ["MPPI", "mppi_weights", "normalized_mppi_weights", "RELATIVE_TEMPERATURE"]
+
+# A unitless temperature that matches the greediness of Williams' λ = 1 on Pendulum-v1's returns (λ / std R
+# measured over an episode from hanging down). Opt-in, not the default (benchmarks/README.md §1d).
+RELATIVE_TEMPERATURE = 0.1
+
+
+def _finite_rows(returns: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``returns [B, N]`` with non-finite entries as ``-inf`` (rows with none finite: all 0), and the finite mask."""
+    finite = torch.isfinite(returns)
+    safe = torch.where(finite, returns, torch.full_like(returns, float("-inf")))
+    all_bad = ~finite.any(dim=1, keepdim=True)
+    return torch.where(all_bad, torch.zeros_like(safe), safe), finite
 
 
 def mppi_weights(returns: torch.Tensor, temperature: float) -> torch.Tensor:
-    """Path-integral weights ``softmax(returns / temperature)`` over candidates, computed stably.
+    """Path-integral weights ``softmax(returns / temperature)`` over candidates, computed stably
+    (Williams et al.'s form: ``temperature`` is ``λ`` in the units of the return).
 
     ``returns [B, N]`` -> weights ``[B, N]`` summing to 1 per row. The max is subtracted before the
     exponential (so very negative returns never underflow to 0/0 = NaN); ``-inf`` returns get weight 0,
     and a row whose returns are all ``-inf`` gets uniform weights.
     """
-    finite = torch.isfinite(returns)
-    safe = torch.where(finite, returns, torch.full_like(returns, float("-inf")))
-    all_bad = ~finite.any(dim=1, keepdim=True)
-    safe = torch.where(all_bad, torch.zeros_like(safe), safe)
+    safe, _ = _finite_rows(returns)
     return torch.softmax(safe / temperature, dim=1)
+
+
+def normalized_mppi_weights(returns: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Scale-free path-integral weights ``softmax((R − max R) / (temperature · std R))`` over candidates.
+
+    ``returns [B, N]`` -> weights ``[B, N]`` summing to 1 per row. Dividing by the spread of the row's
+    finite returns makes ``temperature`` unitless: the weights do not change when the reward is scaled
+    by any positive factor or shifted by a constant (PI²'s normalisation, Theodorou et al. 2010, which
+    divides by the range ``max − min``; the standard deviation depends less on the worst candidate).
+    ``-inf`` returns get weight 0; a row whose finite returns are all equal, or that has none, gets
+    uniform weights over its finite candidates (over all, if none is finite).
+    """
+    safe, finite = _finite_rows(returns)
+    kept = torch.where(finite, returns, torch.zeros_like(returns))
+    count = finite.sum(dim=1, keepdim=True).clamp_min(1)
+    centred = torch.where(finite, returns - kept.sum(dim=1, keepdim=True) / count, torch.zeros_like(returns))
+    spread = (centred.square().sum(dim=1, keepdim=True) / count).sqrt()
+    top = safe.max(dim=1, keepdim=True).values
+    scale = (temperature * spread).clamp_min(torch.finfo(returns.dtype).tiny)  # all equal: 0 / tiny = 0
+    return torch.softmax((safe - top) / scale, dim=1)
 
 
 class MPPI(ShootingPlanner):
     """MPPI over action sequences: a return-weighted average of Gaussian perturbations of the mean.
 
     Args (beyond :class:`ShootingPlanner`'s):
-        temperature: ``λ > 0``; weights ``∝ exp(R / λ)``: lower is greedier. (TD-MPC2's
-            ``temperature`` multiplies the returns instead: ours is ``1 /`` theirs.)
+        temperature: Williams' ``λ > 0`` in the units of the return (default 1 when ``relative_temperature`` is
+            not given): weights ``∝ exp(R / λ)``, lower is greedier (TD-MPC2's ``temperature`` multiplies the
+            returns instead: ours is ``1 /`` theirs).
+        relative_temperature: ``τ > 0``, unitless, instead of ``temperature``: weights
+            ``∝ exp((R − max R) / (τ · std R))`` over each problem's candidates (:func:`normalized_mppi_weights`),
+            the same for any positive scale of the reward; :data:`RELATIVE_TEMPERATURE` = 0.1 is Pendulum's
+            tuned greediness. For a problem whose return scale is unknown; not the default, because it lost
+            the exact cartpole swing-up on some seeds (benchmarks/README.md §1d).
         noise_std: ``σ`` of the perturbations, scalar or ``[A]`` (default: a quarter of the bound range).
             It is the warm start's std; with ``update_std`` the std is refit each iteration.
         elites: weight only the ``K`` best samples (TD-MPC's variant); ``None`` weights all of them.
@@ -52,7 +89,8 @@ class MPPI(ShootingPlanner):
         horizon: int,
         samples: int = 500,
         iterations: int = 1,
-        temperature: float = 1.0,
+        temperature: float | None = None,
+        relative_temperature: float | None = None,
         noise_std: float | Sequence[float] | torch.Tensor | None = None,
         action_low: float | Sequence[float] | torch.Tensor,
         action_high: float | Sequence[float] | torch.Tensor,
@@ -69,7 +107,10 @@ class MPPI(ShootingPlanner):
         super().__init__(horizon=horizon, samples=samples, iterations=iterations, action_low=action_low,
                          action_high=action_high, action_dim=action_dim, init_std=noise_std, seed=seed,
                          callback=callback)
-        check_positive("temperature", temperature)
+        self.temperature, self.relative_temperature = absolute_or_relative(
+            ("temperature", temperature), ("relative_temperature", relative_temperature), default_absolute=1.0)
+        self._weights = (functools.partial(mppi_weights, temperature=self.temperature) if self.temperature is not None
+                         else functools.partial(normalized_mppi_weights, temperature=self.relative_temperature))
         if elites is not None and (not isinstance(elites, int) or not 1 <= elites <= samples):
             raise ValueError(f"elites must be None or an int in [1, samples={samples}], got {elites!r}")
         if not isinstance(policy_samples, int) or not 0 <= policy_samples < samples:
@@ -78,7 +119,7 @@ class MPPI(ShootingPlanner):
             raise ValueError(f"need 0 < std_min <= std_max, got std_min={std_min}, std_max={std_max}")
         if execute not in ("mean", "sample"):
             raise ValueError(f"execute must be 'mean' or 'sample', got {execute!r}")
-        self.temperature, self.elites, self.update_std = float(temperature), elites, update_std
+        self.elites, self.update_std = elites, update_std
         self.execute = execute
         self.std_min, self.std_max, self.policy_samples = float(std_min), float(std_max), policy_samples
 
@@ -105,7 +146,7 @@ class MPPI(ShootingPlanner):
             if self.elites is not None:
                 returns, idx = returns.topk(self.elites, dim=1)
                 samples = take(samples, idx)
-            w = mppi_weights(returns, self.temperature)
+            w = self._weights(returns)
             new_mean = (w[:, :, None, None] * samples).sum(dim=1)
             mean = torch.where(torch.isfinite(new_mean), new_mean, mean)
             if self.update_std:

@@ -28,15 +28,18 @@ def planner_names() -> list[str]:
     return [*_CLASSES, *_HYBRIDS]
 
 
-def make_planner(name: str, *, refine_steps: int = 10, refine_lr: float = 0.05, **settings: Any) -> Any:
+def make_planner(name: str, *, refine_steps: int = 10, refine_lr: float | None = None,
+                 refine_relative_lr: float | None = None, **settings: Any) -> Any:
     """Build a planner by name with keyword settings (``horizon``, ``samples``, ``action_low``, ...).
 
-    ``"X+gradient"`` wraps planner ``X`` in :class:`GradientRefined` with ``refine_steps`` Adam steps.
+    ``"X+gradient"`` wraps planner ``X`` in :class:`GradientRefined` with ``refine_steps`` Adam steps of
+    ``refine_lr`` (action units) or ``refine_relative_lr`` (half-ranges of the bounds, the default).
     Settings left as ``None`` take the planner's default.
     """
     settings = {k: v for k, v in settings.items() if v is not None}
     if name in _HYBRIDS:
-        return GradientRefined(make_planner(_HYBRIDS[name], **settings), steps=refine_steps, lr=refine_lr)
+        return GradientRefined(make_planner(_HYBRIDS[name], **settings), steps=refine_steps, lr=refine_lr,
+                               relative_lr=refine_relative_lr)
     if name not in _CLASSES:
         raise ValueError(f"unknown planner {name!r}; valid names: {', '.join(planner_names())}")
     return _CLASSES[name](**settings)
