@@ -20,10 +20,13 @@ from recede.control import MPC, MPCResult
 from recede.data import Episode, ReplayBuffer
 from recede.envs import TicTacToeEnv, tictactoe_minimax
 from recede.models import (
+    RSSM,
     EnsembleModel,
     FunctionModel,
     MuZeroNet,
     MuZeroNetConfig,
+    RSSMConfig,
+    RSSMState,
     TDMPC2Model,
     TDMPC2ModelConfig,
     WorldModel,
@@ -53,7 +56,7 @@ __version__ = "0.1.0"
 __all__ = [
     # models
     "WorldModel", "FunctionModel", "EnsembleModel", "known_reward", "TDMPC2Model", "TDMPC2ModelConfig",
-    "MuZeroNet", "MuZeroNetConfig",
+    "MuZeroNet", "MuZeroNetConfig", "RSSM", "RSSMConfig", "RSSMState",
     # the objective
     "Objective", "BoundObjective", "Trajectory",
     # shooting planners

@@ -48,3 +48,17 @@ from recede.models._muzero import (  # noqa: E402
 )
 
 __all__ += ["MuZeroNet", "MuZeroNetConfig", "h_transform", "h_inverse", "scalar_to_support", "support_to_scalar"]
+
+from recede.models._conv import postprocess, preprocess  # noqa: E402
+from recede.models._rssm import (  # noqa: E402
+    RSSM,
+    RSSM_SIZES,
+    RSSMConfig,
+    RSSMLoss,
+    RSSMState,
+    gaussian_kl,
+    rssm_optimizer,
+)
+
+__all__ += ["RSSM", "RSSMConfig", "RSSMState", "RSSMLoss", "RSSM_SIZES", "gaussian_kl", "rssm_optimizer",
+            "preprocess", "postprocess"]
