@@ -15,9 +15,13 @@ Layout (one row per root ``b``, ``M`` node slots, ``A`` actions; node 0 is the r
     node_count                                      int32   [B]
     minmax                                          float64 [B, 2]      (lowest, highest Q seen)
 
+The fields travel packed by type and rank (``inode``, ``fnode``, ``iedge``, ``fedge``, see
+:func:`_unpack`), so that one call from Python unboxes few arrays; the constants under "packed layout"
+(``INODE_VISITS``, ``FEDGE_PRIOR``, ``CFG_C1``, ...) name every slot of every packed array.
+
 ``prior_logits`` are normalised log-probabilities (``-inf``: the action is never selected).
-The root's search-time prior (masked, with Dirichlet noise) lives apart in ``root_logits`` /
-``root_prior [B, A]`` so that the stored tree only ever holds what the model said.
+The root's search-time prior (masked, with Dirichlet noise) lives apart in ``root [ROOT_SLOTS, B, A]``
+so that the stored tree only ever holds what the model said.
 
 ``children_discounts`` already carry the sign of a two-player game (``-gamma``): every Q in the
 tree, ``r + d * V(child)``, is from the point of view of the player who moves at the parent.
@@ -39,6 +43,29 @@ MODE_PUCT = 0
 MODE_GUMBEL = 1
 QNORM_TREE = 0  # MuZero: min-max of Q over the whole tree
 QNORM_SIBLINGS = 1  # mctx's default: min-max over the parent's value and its children's Q
+
+# --------------------------------------------------------------------------------------- packed layout
+# numba freezes module-level ints into the compiled code, so a named slot costs nothing over a number.
+# Node statistics: inode [INODE_SLOTS, B, M] int32, fnode [FNODE_SLOTS, B, M] float32.
+INODE_PARENTS, INODE_ACTION_FROM_PARENT, INODE_VISITS, INODE_SLOTS = 0, 1, 2, 3
+FNODE_VALUES, FNODE_RAW_VALUES, FNODE_SLOTS = 0, 1, 2
+# Edge statistics: iedge [IEDGE_SLOTS, B, M, A] int32, fedge [FEDGE_SLOTS, B, M, A] float32.
+IEDGE_CHILDREN, IEDGE_VISITS, IEDGE_SLOTS = 0, 1, 2
+FEDGE_REWARDS, FEDGE_DISCOUNTS, FEDGE_VALUES, FEDGE_PRIOR_LOGITS, FEDGE_PRIOR, FEDGE_SLOTS = 0, 1, 2, 3, 4, 5
+# The root's search-time prior: root [ROOT_SLOTS, B, A] float32 (log-prior, prior, Gumbel noise g).
+ROOT_LOGITS, ROOT_PRIOR, ROOT_GUMBEL, ROOT_SLOTS = 0, 1, 2, 3
+# One walk's leaf per slot: leaf [LEAF_SLOTS, B] int64 (parent node, action, leaf node, and the flat
+# embedding indices b * M + parent, b * M + leaf).
+LEAF_PARENT, LEAF_ACTION, LEAF_NODE, LEAF_PARENT_FLAT, LEAF_NODE_FLAT, LEAF_SLOTS = 0, 1, 2, 3, 4, 5
+# The settings the walk reads: cfg [CFG_SLOTS] float64 (flags as 0.0 / 1.0).
+CFG_C1, CFG_C2, CFG_VALUE_SCALE, CFG_MAXVISIT_INIT, CFG_RESCALE, CFG_MIXED = 0, 1, 2, 3, 4, 5
+CFG_DISCOUNT_SIGN, CFG_MAX_DEPTH, CFG_SLOTS = 6, 7, 8
+# The model's answers in torch's memory: answers [ANS_SLOTS] int64, addresses and element strides.
+ANS_REWARD, ANS_REWARD_STRIDE, ANS_DISCOUNT, ANS_DISCOUNT_STRIDE = 0, 1, 2, 3
+ANS_LOGITS, ANS_LOGITS_STRIDE0, ANS_LOGITS_STRIDE1, ANS_VALUE, ANS_VALUE_STRIDE = 4, 5, 6, 7, 8
+ANS_NEXT_STATE, ANS_SLOTS = 9, 10
+# minmax [B, 2] float64: the lowest and highest Q seen in a row's tree.
+MINMAX_LOW, MINMAX_HIGH = 0, 1
 
 _EPS = 1e-8
 _LOW_LOGIT = -1e9
@@ -80,8 +107,9 @@ def _unpack(inode, fnode, iedge, fedge):
     """The packed statistics by name: ``parents, action_from_parent, node_visits, node_values, raw_values,
     children_index, children_visits, children_rewards, children_discounts, children_values, prior_logits,
     prior``."""
-    return (inode[0], inode[1], inode[2], fnode[0], fnode[1], iedge[0], iedge[1], fedge[0], fedge[1], fedge[2],
-            fedge[3], fedge[4])
+    return (inode[INODE_PARENTS], inode[INODE_ACTION_FROM_PARENT], inode[INODE_VISITS], fnode[FNODE_VALUES],
+            fnode[FNODE_RAW_VALUES], iedge[IEDGE_CHILDREN], iedge[IEDGE_VISITS], fedge[FEDGE_REWARDS],
+            fedge[FEDGE_DISCOUNTS], fedge[FEDGE_VALUES], fedge[FEDGE_PRIOR_LOGITS], fedge[FEDGE_PRIOR])
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -137,6 +165,14 @@ def _completed_q(b, n, is_root, children_visits, children_rewards, children_disc
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _root_completed_q(b, fnode, iedge, fedge, root, cfg, out):
+    """:func:`_completed_q` of row ``b``'s root into ``out [A]``, with the root's search-time prior."""
+    _completed_q(b, 0, True, iedge[IEDGE_VISITS], fedge[FEDGE_REWARDS], fedge[FEDGE_DISCOUNTS], fedge[FEDGE_VALUES],
+                 fedge[FEDGE_PRIOR], root[ROOT_PRIOR], fnode[FNODE_RAW_VALUES], fnode[FNODE_VALUES],
+                 cfg[CFG_VALUE_SCALE], cfg[CFG_MAXVISIT_INIT], cfg[CFG_RESCALE] != 0.0, cfg[CFG_MIXED] != 0.0, out)
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _select_puct(b, n, is_root, node_visits, node_values, children_visits, children_rewards,
                  children_discounts, children_values, prior_logits, prior, root_logits, root_prior,
                  minmax, qnorm, c1, c2):
@@ -144,8 +180,8 @@ def _select_puct(b, n, is_root, node_visits, node_values, children_visits, child
     nvis = node_visits[b, n]
     pb_c = (c1 + math.log((nvis + c2 + 1.0) / c2)) * math.sqrt(nvis)
     if qnorm == QNORM_TREE:
-        lo = minmax[b, 0]
-        hi = minmax[b, 1]
+        lo = minmax[b, MINMAX_LOW]
+        hi = minmax[b, MINMAX_HIGH]
     else:
         lo = node_values[b, n]
         hi = lo
@@ -231,6 +267,8 @@ def _select_gumbel_interior(b, n, children_visits, children_rewards, children_di
 def _select_gumbel_root(b, sim, children_visits, children_rewards, children_discounts, children_values,
                         prior, root_prior, root_logits, raw_values, node_values, value_scale, maxvisit_init,
                         rescale, mixed, gumbel, root_new_visits, considered, table, tmp):
+    """Sequential halving at simulation ``sim``: the best ``g + logits + σ(q̂)`` among the valid actions with
+    the schedule's visit count (``table [max_considered + 1, S]``), else the best valid action."""
     A = children_visits.shape[2]
     _completed_q(b, 0, True, children_visits, children_rewards, children_discounts, children_values,
                  prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
@@ -278,31 +316,67 @@ def _view(address, n, m, s0, s1):
 def _answer_views(answers, n, A, D):
     """The model's ``n`` answers, read in place from torch's float32 CPU memory.
 
-    ``answers`` int64: addresses and element strides ``(reward, stride, discount, stride, logits,
-    stride0, stride1, value, stride, next_state)``; ``next_state`` is ``[n, D]`` C-contiguous (``D = 0``:
-    not read). Returns ``reward, discount [n, 1], logits [n, A], value [n, 1], next_state [n, D]``.
+    ``answers [ANS_SLOTS]`` int64: the addresses and element strides of the reward, discount, logits and
+    value, and the address of ``next_state``, ``[n, D]`` C-contiguous (``D = 0``: not read). Returns
+    ``reward, discount [n, 1], logits [n, A], value [n, 1], next_state [n, D]``.
     """
-    r = _view(answers[0], n, 1, answers[1], 1)
-    d = _view(answers[2], n, 1, answers[3], 1)
-    lg = _view(answers[4], n, A, answers[5], answers[6])
-    v = _view(answers[7], n, 1, answers[8], 1)
-    ns = _view(answers[9], n, D, D, 1)
+    r = _view(answers[ANS_REWARD], n, 1, answers[ANS_REWARD_STRIDE], 1)
+    d = _view(answers[ANS_DISCOUNT], n, 1, answers[ANS_DISCOUNT_STRIDE], 1)
+    lg = _view(answers[ANS_LOGITS], n, A, answers[ANS_LOGITS_STRIDE0], answers[ANS_LOGITS_STRIDE1])
+    v = _view(answers[ANS_VALUE], n, 1, answers[ANS_VALUE_STRIDE], 1)
+    ns = _view(answers[ANS_NEXT_STATE], n, D, D, 1)
     return r, d, lg, v, ns
 
 
 # --------------------------------------------------------------------------------------- one simulation
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _expand_prior(b, c, s, in_logits, prior_logits, prior, tmp):
+    """Store answer ``s``'s logits ``in_logits [n, A]`` as new node ``c``'s normalised prior; returns whether
+    any was NaN or ``+inf`` (those read as the largest other logit; all ``-inf``: the actions are equal)."""
+    A = prior_logits.shape[2]
+    bad = False
+    m = -np.inf
+    for j in range(A):
+        x = np.float64(in_logits[s, j])
+        if math.isnan(x) or x == np.inf:
+            bad = True
+        elif x > m:
+            m = x
+    if m == -np.inf:  # the model masked every action: treat them as equal
+        for j in range(A):
+            prior_logits[b, c, j] = -math.log(A)
+            prior[b, c, j] = 1.0 / A
+    else:
+        tot = 0.0
+        for j in range(A):
+            x = np.float64(in_logits[s, j])
+            if math.isnan(x) or x == np.inf:
+                x = m
+            e = math.exp(x - m)
+            tmp[j] = e
+            tot += e
+        lt = math.log(tot)
+        inv = 1.0 / tot
+        for j in range(A):
+            x = np.float64(in_logits[s, j])
+            if math.isnan(x) or x == np.inf:
+                x = m
+            prior_logits[b, c, j] = x - m - lt
+            prior[b, c, j] = tmp[j] * inv
+    return bad
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount, in_logits,
                  in_value, leaf, fast_emb, store, next_state, discount_sign, tmp, nonfinite, qnorm):
-    """Back up model answer ``s`` of row ``b``: expand (or revisit) leaf ``leaf[2, s]``, then its path."""
+    """Back up model answer ``s`` of row ``b``: expand (or revisit) leaf ``leaf[LEAF_NODE, s]``, then its path."""
     (parents, action_from_parent, node_visits, node_values, raw_values, children_index, children_visits,
      children_rewards, children_discounts, children_values, prior_logits, prior) = _unpack(inode, fnode, iedge, fedge)
-    A = children_index.shape[2]
-    p = leaf[0, s]
-    a = leaf[1, s]
-    c = leaf[2, s]
+    p = leaf[LEAF_PARENT, s]
+    a = leaf[LEAF_ACTION, s]
+    c = leaf[LEAF_NODE, s]
     if fast_emb:
-        dst = leaf[4, s]
+        dst = leaf[LEAF_NODE_FLAT, s]
         for j in range(store.shape[1]):
             store[dst, j] = next_state[s, j]
     r = np.float64(in_reward[s, 0])
@@ -318,34 +392,8 @@ def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_r
         children_index[b, p, a] = c
         parents[b, c] = p
         action_from_parent[b, c] = a
-        m = -np.inf
-        for j in range(A):
-            x = np.float64(in_logits[s, j])
-            if math.isnan(x) or x == np.inf:
-                bad = True
-            elif x > m:
-                m = x
-        if m == -np.inf:  # the model masked every action: treat them as equal
-            for j in range(A):
-                prior_logits[b, c, j] = -math.log(A)
-                prior[b, c, j] = 1.0 / A
-        else:
-            tot = 0.0
-            for j in range(A):
-                x = np.float64(in_logits[s, j])
-                if math.isnan(x) or x == np.inf:
-                    x = m
-                e = math.exp(x - m)
-                tmp[j] = e
-                tot += e
-            lt = math.log(tot)
-            inv = 1.0 / tot
-            for j in range(A):
-                x = np.float64(in_logits[s, j])
-                if math.isnan(x) or x == np.inf:
-                    x = m
-                prior_logits[b, c, j] = x - m - lt
-                prior[b, c, j] = tmp[j] * inv
+        if _expand_prior(b, c, s, in_logits, prior_logits, prior, tmp):
+            bad = True
         node_values[b, c] = v
         node_visits[b, c] = 1
     else:
@@ -373,10 +421,10 @@ def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_r
         children_values[b, par, act] = node_values[b, n]
         if qnorm == QNORM_TREE:
             q = rr + dd * np.float64(node_values[b, n])
-            if q < minmax[b, 0]:
-                minmax[b, 0] = q
-            if q > minmax[b, 1]:
-                minmax[b, 1] = q
+            if q < minmax[b, MINMAX_LOW]:
+                minmax[b, MINMAX_LOW] = q
+            if q > minmax[b, MINMAX_HIGH]:
+                minmax[b, MINMAX_HIGH] = q
         if par == 0:
             root_new_visits[b, act] += 1
         n = par
@@ -388,9 +436,9 @@ def _walk_slot(b, s, a, inode, fnode, iedge, fedge, node_count, minmax, root, le
     """Row ``b`` took root action ``a``: walk below it to the next leaf and fill slot ``s``."""
     (_, _, node_visits, node_values, raw_values, children_index, children_visits, children_rewards,
      children_discounts, children_values, prior_logits, prior) = _unpack(inode, fnode, iedge, fedge)
-    root_logits = root[0]
-    root_prior = root[1]
-    max_depth = int(cfg[9])
+    root_logits = root[ROOT_LOGITS]
+    root_prior = root[ROOT_PRIOR]
+    max_depth = int(cfg[CFG_MAX_DEPTH])
     M = inode.shape[2]
     n = 0
     depth = 0
@@ -403,19 +451,20 @@ def _walk_slot(b, s, a, inode, fnode, iedge, fedge, node_count, minmax, root, le
         if mode == MODE_PUCT:
             a = _select_puct(b, n, False, node_visits, node_values, children_visits, children_rewards,
                              children_discounts, children_values, prior_logits, prior, root_logits,
-                             root_prior, minmax, qnorm, cfg[2], cfg[3])
+                             root_prior, minmax, qnorm, cfg[CFG_C1], cfg[CFG_C2])
         else:
             a = _select_gumbel_interior(b, n, children_visits, children_rewards, children_discounts,
-                                        children_values, prior_logits, prior, raw_values, node_values, cfg[4],
-                                        cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, tmp)
+                                        children_values, prior_logits, prior, raw_values, node_values,
+                                        cfg[CFG_VALUE_SCALE], cfg[CFG_MAXVISIT_INIT], cfg[CFG_RESCALE] != 0.0,
+                                        cfg[CFG_MIXED] != 0.0, tmp)
     if c < 0:
         c = node_count[b]
         node_count[b] = c + 1
-    leaf[0, s] = n
-    leaf[1, s] = a
-    leaf[2, s] = c
-    leaf[3, s] = b * M + n
-    leaf[4, s] = b * M + c
+    leaf[LEAF_PARENT, s] = n
+    leaf[LEAF_ACTION, s] = a
+    leaf[LEAF_NODE, s] = c
+    leaf[LEAF_PARENT_FLAT, s] = b * M + n
+    leaf[LEAF_NODE_FLAT, s] = b * M + c
     out_action[s] = a
     if fast_emb:
         src = b * M + n
@@ -429,17 +478,18 @@ def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits,
           fast_emb, store, state_in, next_state, select, sim, cfg, tmp, nonfinite, mode, qnorm):
     """Back up the pending leaves (if ``pending``), then pick the next leaf of every root (if ``select``).
 
-    Packed arguments (so that one call from Python unboxes few arrays):
+    Arguments, their slots named by the layout constants above:
 
-    * ``inode [3, B, M]`` int32: parents, action_from_parent, node_visits;
-      ``fnode [2, B, M]`` float32: node_values, raw_values;
-      ``iedge [2, B, M, A]`` int32: children_index, children_visits;
-      ``fedge [5, B, M, A]`` float32: children rewards, discounts, values, prior_logits, prior;
-    * ``root [3, B, A]`` float32: the search-time root log-prior, prior and Gumbel noise;
-    * ``leaf [5, B]`` int64: parent, action, leaf node, and the flat embedding indices
+    * the packed statistics ``inode [INODE_SLOTS, B, M]``, ``fnode [FNODE_SLOTS, B, M]``,
+      ``iedge [IEDGE_SLOTS, B, M, A]``, ``fedge [FEDGE_SLOTS, B, M, A]``, and ``node_count [B]``,
+      ``minmax [B, 2]``;
+    * ``root [ROOT_SLOTS, B, A]`` float32: the search-time root log-prior, prior and Gumbel noise;
+      ``root_new_visits [B, A]`` this search's root visits; Gumbel's ``considered [B]`` and schedule
+      ``table [max_considered + 1, S]``;
+    * ``leaf [LEAF_SLOTS, B]`` int64: parent, action, leaf node, and the flat embedding indices
       ``b * M + parent`` and ``b * M + leaf``; ``out_action [B]`` receives the actions to evaluate;
-    * ``cfg`` float64: (unused), (unused), c1, c2, value_scale, maxvisit_init, rescale, mixed,
-      discount_sign, max_depth;
+    * ``cfg [CFG_SLOTS]`` float64: c1, c2, value_scale, maxvisit_init, rescale, mixed, discount_sign,
+      max_depth;
     * the model's answers ``in_reward, in_discount [B, 1]``, ``in_logits [B, A]``, ``in_value [B, 1]``
       (the entry points view them in torch's memory, see :func:`_answer_views`).
 
@@ -453,51 +503,91 @@ def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits,
     if pending:
         for b in range(B):
             _backup_slot(b, b, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount,
-                         in_logits, in_value, leaf, fast_emb, store, next_state, cfg[8], tmp, nonfinite, qnorm)
+                         in_logits, in_value, leaf, fast_emb, store, next_state, cfg[CFG_DISCOUNT_SIGN], tmp,
+                         nonfinite, qnorm)
     if not select:
         return
     for b in range(B):
         if mode == MODE_PUCT:
-            a = _select_puct(b, 0, True, inode[2], fnode[0], iedge[1], fedge[0], fedge[1], fedge[2], fedge[3],
-                             fedge[4], root[0], root[1], minmax, qnorm, cfg[2], cfg[3])
+            a = _select_puct(b, 0, True, inode[INODE_VISITS], fnode[FNODE_VALUES], iedge[IEDGE_VISITS],
+                             fedge[FEDGE_REWARDS], fedge[FEDGE_DISCOUNTS], fedge[FEDGE_VALUES],
+                             fedge[FEDGE_PRIOR_LOGITS], fedge[FEDGE_PRIOR], root[ROOT_LOGITS], root[ROOT_PRIOR],
+                             minmax, qnorm, cfg[CFG_C1], cfg[CFG_C2])
         else:
-            a = _select_gumbel_root(b, sim, iedge[1], fedge[0], fedge[1], fedge[2], fedge[4], root[1], root[0],
-                                    fnode[1], fnode[0], cfg[4], cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, root[2],
-                                    root_new_visits, considered, table, tmp)
+            a = _select_gumbel_root(b, sim, iedge[IEDGE_VISITS], fedge[FEDGE_REWARDS], fedge[FEDGE_DISCOUNTS],
+                                    fedge[FEDGE_VALUES], fedge[FEDGE_PRIOR], root[ROOT_PRIOR], root[ROOT_LOGITS],
+                                    fnode[FNODE_RAW_VALUES], fnode[FNODE_VALUES], cfg[CFG_VALUE_SCALE],
+                                    cfg[CFG_MAXVISIT_INIT], cfg[CFG_RESCALE] != 0.0, cfg[CFG_MIXED] != 0.0,
+                                    root[ROOT_GUMBEL], root_new_visits, considered, table, tmp)
         _walk_slot(b, b, a, inode, fnode, iedge, fedge, node_count, minmax, root, leaf, out_action, fast_emb,
                    store, state_in, cfg, tmp, mode, qnorm)
 
 
-# One compiled walk per (mode, normalisation): the choice is a constant inside each, so the loop over
-# roots carries no branch on it (a runtime flag here made the walk ~5x slower).
-@njit(cache=True, nogil=True, error_model="numpy")
-def step_puct_tree(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-                   pending, answers, leaf, out_action, fast_emb, store, state_in, select, sim, cfg, tmp, nonfinite):
-    r, d, lg, v, ns = _answer_views(answers, inode.shape[1] if pending else 0, iedge.shape[3],
-                                    store.shape[1] if fast_emb else 0)
-    _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-          pending, r, d, lg, v, leaf, out_action, fast_emb, store, state_in, ns, select, sim, cfg, tmp, nonfinite,
-          MODE_PUCT, QNORM_TREE)
+def _compiled_step(name: str, mode: int, qnorm: int):
+    """The compiled walk ``name``: :func:`_step` with the model's answers read through ``answers``
+    (see :func:`_answer_views`), and ``mode`` and ``qnorm`` frozen in.
+
+    numba freezes a closure's ints as it freezes globals, so the loop over roots carries no branch on
+    the mode or the normalisation (a runtime flag there made the walk ~5x slower).
+    """
+    def step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+             pending, answers, leaf, out_action, fast_emb, store, state_in, select, sim, cfg, tmp, nonfinite):
+        r, d, lg, v, ns = _answer_views(answers, inode.shape[1] if pending else 0, iedge.shape[3],
+                                        store.shape[1] if fast_emb else 0)
+        _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
+              pending, r, d, lg, v, leaf, out_action, fast_emb, store, state_in, ns, select, sim, cfg, tmp,
+              nonfinite, mode, qnorm)
+
+    step.__name__ = step.__qualname__ = name  # numba names its cache files by the qualname: one per walk
+    return njit(cache=True, nogil=True, error_model="numpy")(step)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def step_puct_siblings(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-                       pending, answers, leaf, out_action, fast_emb, store, state_in, select, sim, cfg, tmp, nonfinite):
-    r, d, lg, v, ns = _answer_views(answers, inode.shape[1] if pending else 0, iedge.shape[3],
-                                    store.shape[1] if fast_emb else 0)
-    _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-          pending, r, d, lg, v, leaf, out_action, fast_emb, store, state_in, ns, select, sim, cfg, tmp, nonfinite,
-          MODE_PUCT, QNORM_SIBLINGS)
+step_puct_tree = _compiled_step("step_puct_tree", MODE_PUCT, QNORM_TREE)
+step_puct_siblings = _compiled_step("step_puct_siblings", MODE_PUCT, QNORM_SIBLINGS)
+step_gumbel = _compiled_step("step_gumbel", MODE_GUMBEL, QNORM_SIBLINGS)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def step_gumbel(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-                pending, answers, leaf, out_action, fast_emb, store, state_in, select, sim, cfg, tmp, nonfinite):
-    r, d, lg, v, ns = _answer_views(answers, inode.shape[1] if pending else 0, iedge.shape[3],
-                                    store.shape[1] if fast_emb else 0)
-    _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits, considered, table,
-          pending, r, d, lg, v, leaf, out_action, fast_emb, store, state_in, ns, select, sim, cfg, tmp, nonfinite,
-          MODE_GUMBEL, QNORM_SIBLINGS)
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _round_candidates(b, cv, root, root_new_visits, tmp, order, scores):
+    """Row ``b``'s valid root actions with ``cv`` visits in this search into ``order [A]``, their scores
+    ``g + logits + σ(q̂)`` (``tmp [A]``: σ(q̂)) into ``scores [A]``; returns how many (if none has the
+    count, which cannot happen in a fresh search, the best valid action alone)."""
+    root_logits = root[ROOT_LOGITS]
+    gumbel = root[ROOT_GUMBEL]
+    count = 0
+    fallback = -np.inf
+    fallback_a = 0
+    for a in range(root_logits.shape[1]):
+        lg = root_logits[b, a]
+        if lg == -np.inf:
+            continue
+        sc = max(_LOW_LOGIT, gumbel[b, a] + lg + tmp[a])
+        if sc > fallback:
+            fallback = sc
+            fallback_a = a
+        if root_new_visits[b, a] == cv:
+            order[count] = a
+            scores[count] = sc
+            count += 1
+    if count == 0:
+        order[0] = fallback_a
+        count = 1
+    return count
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _take_best(i, count, order, scores):
+    """Move the best of ``order[i:count]`` (highest score, ties to the lower action) to place ``i`` and
+    return it (a step of selection sort; ``scores[i]`` is left stale, it is not read again)."""
+    best = i
+    for j in range(i + 1, count):
+        if scores[j] > scores[best] or (scores[j] == scores[best] and order[j] < order[best]):
+            best = j
+    a_best = order[best]
+    order[best] = order[i]
+    scores[best] = scores[i]
+    order[i] = a_best
+    return a_best
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -508,11 +598,12 @@ def step_gumbel_rounds(inode, fnode, iedge, fedge, node_count, minmax, root, roo
 
     A round visits each surviving root action once; those visits go down disjoint subtrees, so they
     are independent and one model call evaluates them all. Slots ``s < n_pending`` of
-    ``leaf [5, B * W]`` / ``slot_row [B * W]`` are backed up first (the model's answers, read through
-    ``answers`` as in :func:`_answer_views`); then every row with simulations left (``sims_done [B]`` of ``table``'s
-    ``S``) takes its next round: the ``w`` best valid actions by ``g + logits + σ(q̂)`` among those
-    with the round's visit count (ties to the lower index), each walked to a leaf in slots
-    ``0, 1, ...``. ``order``/``scores [A]`` are scratch. Other arguments as :func:`_step`'s.
+    ``leaf [LEAF_SLOTS, B * W]`` / ``slot_row [B * W]`` are backed up first (the model's answers, read
+    through ``answers`` as in :func:`_answer_views`); then every row with simulations left
+    (``sims_done [B]`` of ``table``'s ``S``) takes its next round: the ``w`` best valid actions by
+    ``g + logits + σ(q̂)`` among those with the round's visit count (ties to the lower index), each
+    walked to a leaf in slots ``0, 1, ...``. ``order``/``scores [A]`` are scratch. Other arguments as
+    :func:`_step`'s.
     """
     B = inode.shape[1]
     A = iedge.shape[3]
@@ -521,11 +612,10 @@ def step_gumbel_rounds(inode, fnode, iedge, fedge, node_count, minmax, root, roo
                                                                             store.shape[1] if fast_emb else 0)
     for s in range(n_pending):
         _backup_slot(slot_row[s], s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount,
-                     in_logits, in_value, leaf, fast_emb, store, next_state, cfg[8], tmp, nonfinite, QNORM_SIBLINGS)
+                     in_logits, in_value, leaf, fast_emb, store, next_state, cfg[CFG_DISCOUNT_SIGN], tmp, nonfinite,
+                     QNORM_SIBLINGS)
     if not select:
         return 0
-    root_logits = root[0]
-    gumbel = root[2]
     n = 0
     for b in range(B):
         k = sims_done[b]
@@ -536,36 +626,11 @@ def step_gumbel_rounds(inode, fnode, iedge, fedge, node_count, minmax, root, roo
         width = 1
         while k + width < S and table[m, k + width] == cv:
             width += 1
-        _completed_q(b, 0, True, iedge[1], fedge[0], fedge[1], fedge[2], fedge[4], root[1], fnode[1], fnode[0],
-                     cfg[4], cfg[5], cfg[6] != 0.0, cfg[7] != 0.0, tmp)
-        count = 0
-        fallback = -np.inf
-        fallback_a = 0
-        for a in range(A):
-            lg = root_logits[b, a]
-            if lg == -np.inf:
-                continue
-            sc = max(_LOW_LOGIT, gumbel[b, a] + lg + tmp[a])
-            if sc > fallback:
-                fallback = sc
-                fallback_a = a
-            if root_new_visits[b, a] == cv:
-                order[count] = a
-                scores[count] = sc
-                count += 1
-        if count == 0:  # nothing has the scheduled count (cannot happen in a fresh search): the best action
-            order[0] = fallback_a
-            count = 1
+        _root_completed_q(b, fnode, iedge, fedge, root, cfg, tmp)
+        count = _round_candidates(b, cv, root, root_new_visits, tmp, order, scores)
         w = min(width, count)
         for i in range(w):
-            best = i
-            for j in range(i + 1, count):
-                if scores[j] > scores[best] or (scores[j] == scores[best] and order[j] < order[best]):
-                    best = j
-            a_best = order[best]
-            order[best] = order[i]
-            scores[best] = scores[i]
-            order[i] = a_best
+            a_best = _take_best(i, count, order, scores)
             slot_row[n] = b
             _walk_slot(b, n, a_best, inode, fnode, iedge, fedge, node_count, minmax, root, leaf, out_action,
                        fast_emb, store, state_in, cfg, tmp, MODE_GUMBEL, QNORM_SIBLINGS)
@@ -583,12 +648,14 @@ def step_for(mode: int, qnorm: int):
 
 # --------------------------------------------------------------------------------------- after a search
 @njit(cache=True, nogil=True, error_model="numpy")
-def root_summary(children_visits, children_rewards, children_discounts, children_values, prior,
-                 root_prior, raw_values, node_values, value_scale, maxvisit_init, rescale, mixed,
-                 qvalues, completed):
-    """Root Q-values ``[B, A]`` (0 where unvisited) and Gumbel's completed Q ``[B, A]``."""
-    B = children_visits.shape[0]
-    A = children_visits.shape[2]
+def root_summary(fnode, iedge, fedge, root, cfg, qvalues, completed):
+    """Root Q-values ``qvalues [B, A]`` (0 where unvisited) and Gumbel's completed Q ``completed [B, A]``."""
+    B = iedge.shape[1]
+    A = iedge.shape[3]
+    children_visits = iedge[IEDGE_VISITS]
+    children_rewards = fedge[FEDGE_REWARDS]
+    children_discounts = fedge[FEDGE_DISCOUNTS]
+    children_values = fedge[FEDGE_VALUES]
     tmp = np.empty(A, dtype=np.float64)
     for b in range(B):
         for a in range(A):
@@ -596,19 +663,20 @@ def root_summary(children_visits, children_rewards, children_discounts, children
                 qvalues[b, a] = children_rewards[b, 0, a] + children_discounts[b, 0, a] * children_values[b, 0, a]
             else:
                 qvalues[b, a] = 0.0
-        _completed_q(b, 0, True, children_visits, children_rewards, children_discounts, children_values,
-                     prior, root_prior, raw_values, node_values, value_scale, maxvisit_init,
-                     rescale, mixed, tmp)
+        _root_completed_q(b, fnode, iedge, fedge, root, cfg, tmp)
         for a in range(A):
             completed[b, a] = tmp[a]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def recompute_minmax(node_count, children_visits, children_rewards, children_discounts, children_values,
-                     minmax):
-    """Lowest and highest Q over every visited edge of each row (for a reused subtree)."""
-    B = children_visits.shape[0]
-    A = children_visits.shape[2]
+def recompute_minmax(node_count, iedge, fedge, minmax):
+    """Lowest and highest Q over every visited edge of each row into ``minmax [B, 2]`` (for a reused subtree)."""
+    B = iedge.shape[1]
+    A = iedge.shape[3]
+    children_visits = iedge[IEDGE_VISITS]
+    children_rewards = fedge[FEDGE_REWARDS]
+    children_discounts = fedge[FEDGE_DISCOUNTS]
+    children_values = fedge[FEDGE_VALUES]
     for b in range(B):
         lo = np.inf
         hi = -np.inf
@@ -620,8 +688,8 @@ def recompute_minmax(node_count, children_visits, children_rewards, children_dis
                         lo = q
                     if q > hi:
                         hi = q
-        minmax[b, 0] = lo
-        minmax[b, 1] = hi
+        minmax[b, MINMAX_LOW] = lo
+        minmax[b, MINMAX_HIGH] = hi
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

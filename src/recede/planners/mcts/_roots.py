@@ -8,9 +8,9 @@ gives the same searches as before: ``gamma [B, A]`` standard-gamma draws for Dir
 ``exp_draws [B, A]`` Exp(1) draws for the Gumbel noise (``g = -scale * log(e)``) or for sampling the
 action (``argmax(p / e)``, which is how ``torch.multinomial`` draws one sample).
 
-Array layout as in ``_kernels``: ``inode [3, B, M]``, ``fnode [2, B, M]``, ``iedge [2, B, M, A]``,
-``fedge [5, B, M, A]``; ``root [3, B, A]`` float32 holds the search-time root log-prior, prior and
-Gumbel noise.
+Array layout as in ``_kernels`` (whose constants name the slots): the packed statistics ``inode``,
+``fnode``, ``iedge``, ``fedge``; ``root [ROOT_SLOTS, B, A]`` float32 holds the search-time root log-prior,
+prior and Gumbel noise.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import math
 import numpy as np
 from numba import njit
 
-from recede.planners.mcts._kernels import _unpack
+from recede.planners.mcts._kernels import IEDGE_VISITS, ROOT_GUMBEL, ROOT_LOGITS, ROOT_PRIOR, _unpack
 
 __all__ = ["prepare_root", "finish_puct", "finish_gumbel"]
 
@@ -109,20 +109,21 @@ def prepare_root(given, logits, value, fresh, invalid, puct, fraction, gamma, gu
                     g_sum += gamma[b, a]
             for a in range(A):
                 if invalid[b, a]:
-                    root[0, b, a] = -np.inf
-                    root[1, b, a] = 0.0
+                    root[ROOT_LOGITS, b, a] = -np.inf
+                    root[ROOT_PRIOR, b, a] = 0.0
                     continue
                 noise = gamma[b, a] / max(g_sum, 1e-300) if g_sum > 0.0 else 1.0 / valid
                 p = np.float32((1.0 - fraction) * np.float64(np.float32(math.exp(y[a]))) + fraction * noise)
-                root[0, b, a] = np.float32(math.log(p)) if p > 0.0 else -np.inf
-                root[1, b, a] = p
+                root[ROOT_LOGITS, b, a] = np.float32(math.log(p)) if p > 0.0 else -np.inf
+                root[ROOT_PRIOR, b, a] = p
         else:
             for a in range(A):
                 lg = np.float32(y[a])
-                root[0, b, a] = lg
-                root[1, b, a] = np.float32(math.exp(np.float64(lg)))
+                root[ROOT_LOGITS, b, a] = lg
+                root[ROOT_PRIOR, b, a] = np.float32(math.exp(np.float64(lg)))
         for a in range(A):
-            root[2, b, a] = np.float32(-gumbel_scale * math.log(exp_draws[b, a])) if gumbel_scale > 0.0 else 0.0
+            root[ROOT_GUMBEL, b, a] = (np.float32(-gumbel_scale * math.log(exp_draws[b, a])) if gumbel_scale > 0.0
+                                       else 0.0)
     return bad
 
 
@@ -132,7 +133,7 @@ def finish_puct(iedge, invalid, temperature, exp_draws, weights, action):
     (``temperature == 0``, ties to the lower index) or sampled ``∝ visits^(1/temperature)`` with ``exp_draws``."""
     B = invalid.shape[0]
     A = invalid.shape[1]
-    visits = iedge[1]
+    visits = iedge[IEDGE_VISITS]
     for b in range(B):
         tot = 0.0
         for a in range(A):
@@ -178,14 +179,14 @@ def finish_gumbel(root, completed, new_visits, invalid, weights, action):
         best = -np.inf
         best_a = 0
         for a in range(A):
-            lg = np.float64(root[0, b, a])
+            lg = np.float64(root[ROOT_LOGITS, b, a])
             cq = np.float64(completed[b, a])
             if invalid[b, a]:
                 x[a] = -np.inf
                 continue
             x[a] = lg + cq
             if new_visits[b, a] == most:
-                s = max(np.float64(root[2, b, a]) + lg + cq, _LOW_LOGIT)
+                s = max(np.float64(root[ROOT_GUMBEL, b, a]) + lg + cq, _LOW_LOGIT)
                 if s > best:
                     best = s
                     best_a = a

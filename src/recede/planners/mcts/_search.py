@@ -27,6 +27,34 @@ import torch
 from torch.utils import _pytree as pytree
 
 from recede.planners.mcts import _kernels, _roots
+from recede.planners.mcts._kernels import (
+    ANS_DISCOUNT,
+    ANS_DISCOUNT_STRIDE,
+    ANS_LOGITS,
+    ANS_LOGITS_STRIDE0,
+    ANS_LOGITS_STRIDE1,
+    ANS_NEXT_STATE,
+    ANS_REWARD,
+    ANS_REWARD_STRIDE,
+    ANS_SLOTS,
+    ANS_VALUE,
+    ANS_VALUE_STRIDE,
+    CFG_C1,
+    CFG_C2,
+    CFG_DISCOUNT_SIGN,
+    CFG_MAX_DEPTH,
+    CFG_MAXVISIT_INIT,
+    CFG_MIXED,
+    CFG_RESCALE,
+    CFG_SLOTS,
+    CFG_VALUE_SCALE,
+    LEAF_NODE_FLAT,
+    LEAF_PARENT_FLAT,
+    LEAF_SLOTS,
+    MINMAX_HIGH,
+    MINMAX_LOW,
+    ROOT_SLOTS,
+)
 from recede.planners.mcts._tree import _EDGE_FIELDS, _NODE_FIELDS, Tree, empty_arrays
 
 __all__ = ["SearchResult", "MuZeroSearch", "GumbelMuZeroSearch", "Recurrent"]
@@ -84,6 +112,81 @@ def _check_float(name: str, value: Any, *, low: float | None = None, high: float
     return v
 
 
+def _root_shape(prior_logits: Any, value: Any, state: Any, tree: Any) -> tuple[bool, int, int, torch.device]:
+    """Check a search's roots; returns ``(given, B, A, device)``: whether the model's root output
+    (``prior_logits [B, A]``, ``value [B]``, ``state`` with leaves ``[B, ...]``) is given, else the tree's."""
+    given = [x is not None for x in (prior_logits, value, state)]
+    if any(given) and not all(given):
+        raise ValueError("prior_logits, value and state must be given together (or all left out with tree)")
+    if not any(given) and tree is None:
+        raise ValueError("search needs the root's prior_logits, value and state (or a tree to continue)")
+    if tree is not None and not isinstance(tree, Tree):
+        raise TypeError(f"tree must be a recede Tree (result.tree.subtree(action)), got {type(tree).__name__}")
+    if all(given):
+        if not isinstance(prior_logits, torch.Tensor) or prior_logits.dim() != 2:
+            raise ValueError(f"prior_logits must be a tensor of shape [B, A], got "
+                             f"{getattr(prior_logits, 'shape', type(prior_logits).__name__)}")
+        B, A = int(prior_logits.shape[0]), int(prior_logits.shape[1])
+        if not isinstance(value, torch.Tensor) or tuple(value.shape) != (B,):
+            raise ValueError(f"value must be a tensor of shape [B] = [{B}], got "
+                             f"{getattr(value, 'shape', type(value).__name__)}")
+        leaves = pytree.tree_leaves(state)
+        if not leaves or not all(isinstance(x, torch.Tensor) for x in leaves):
+            raise TypeError("state must be a tensor or a structure of tensors")
+        for x in leaves:
+            if x.dim() < 1 or x.shape[0] != B:
+                raise ValueError(f"every leaf of state must have the batch B = {B} leading, got {tuple(x.shape)}")
+        device = leaves[0].device
+    else:
+        B, A = tree.batch_size, tree.num_actions
+        device = pytree.tree_leaves(tree.embeddings)[0].device
+    if tree is not None and (tree.batch_size != B or tree.num_actions != A):
+        raise ValueError(f"tree has B = {tree.batch_size}, A = {tree.num_actions}, but the root has "
+                         f"B = {B}, A = {A}")
+    if A < 1:
+        raise ValueError("prior_logits must have at least one action (A >= 1)")
+    return all(given), B, A, device
+
+
+def _invalid_mask(invalid_actions: Any, B: int, A: int) -> np.ndarray:
+    """``invalid_actions [B, A]`` (or None: all valid) as a bool array; every row needs a valid action."""
+    if invalid_actions is None:
+        return np.zeros((B, A), dtype=np.bool_)
+    if not isinstance(invalid_actions, torch.Tensor) or tuple(invalid_actions.shape) != (B, A):
+        raise ValueError(f"invalid_actions must be a bool tensor of shape [B, A] = [{B}, {A}], got "
+                         f"{getattr(invalid_actions, 'shape', type(invalid_actions).__name__)}")
+    invalid = invalid_actions.detach().cpu().to(torch.bool).numpy()
+    if invalid.all(axis=1).any():
+        rows = np.nonzero(invalid.all(axis=1))[0].tolist()
+        raise ValueError(f"invalid_actions marks every action invalid in rows {rows}")
+    return invalid
+
+
+def _start_arrays(tree: Tree | None, B: int, M: int, A: int, given: bool) -> tuple[dict, np.ndarray, np.ndarray]:
+    """The statistics of ``B`` rows of ``M`` node slots (see ``empty_arrays``), ``tree``'s copied in; returns
+    them, ``node_count [B]`` and ``minmax [B, 2]`` (``+inf, -inf``: no Q seen)."""
+    arrays = empty_arrays(B, M, A)
+    node_count = np.ones(B, dtype=np.int32)
+    minmax = np.empty((B, 2), dtype=np.float64)
+    minmax[:, MINMAX_LOW], minmax[:, MINMAX_HIGH] = np.inf, -np.inf
+    if tree is None:
+        return arrays, node_count, minmax
+    m_old = tree.num_nodes
+    for f in _NODE_FIELDS + _EDGE_FIELDS:
+        arrays[f][:, :m_old] = getattr(tree, f).numpy()
+    node_count[:] = tree.node_count.numpy()
+    empty_rows = node_count == 0
+    if empty_rows.any() and not given:
+        raise ValueError(f"tree rows {np.nonzero(empty_rows)[0].tolist()} have no subtree (their child "
+                         "was never expanded): pass prior_logits, value and state for a fresh root")
+    node_count[empty_rows] = 1
+    if empty_rows.any():  # clear what an empty row may hold
+        fresh = empty_arrays(1, M, A)
+        for f in _NODE_FIELDS + _EDGE_FIELDS:
+            arrays[f][empty_rows] = fresh[f][0]
+    return arrays, node_count, minmax
+
+
 class _Embeddings:
     """How latent states travel between the tree's store (``buffers``, leaves ``[B * M, ...]``) and the model.
 
@@ -100,6 +203,40 @@ class _Embeddings:
             self.store = buffers[0].view(buffers[0].shape[0], -1).numpy()
         else:
             self.store = np.zeros((1, 1), dtype=np.float32)
+
+    @classmethod
+    def build(cls, state: Any, tree: Tree | None, B: int, M: int, S: int, device: torch.device) -> _Embeddings:
+        """The store of ``B * M`` node states for ``S`` simulations: ``tree``'s kept embeddings at their
+        nodes and the roots' ``state`` (None: the tree's own roots) at node 0 of every row."""
+        given = state is not None
+        if given:
+            root_leaves, spec = pytree.tree_flatten(state)
+            tails = [tuple(x.shape[1:]) for x in root_leaves]
+        else:
+            root_leaves, spec = pytree.tree_flatten(tree.embeddings)
+            tails = [tuple(x.shape[2:]) for x in root_leaves]
+        old_leaves = pytree.tree_leaves(tree.embeddings) if tree is not None else None
+        buffers = []
+        for i, (leaf, tail) in enumerate(zip(root_leaves, tails, strict=True)):
+            buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
+            if old_leaves is not None:
+                old = old_leaves[i]
+                if tuple(old.shape[2:]) != tail:
+                    raise ValueError(f"tree embeddings have shape {tuple(old.shape[2:])} per node, but state "
+                                     f"has {tail}")
+                buf.view((B, M) + tail)[:, : old.shape[1]] = old.to(device)
+            if given:
+                buf.view((B, M) + tail)[:, 0] = leaf.detach().to(device)
+            buffers.append(buf)
+        # one CPU float tensor per node: the compiled walk moves the embeddings itself
+        fast = (len(buffers) == 1 and device.type == "cpu" and buffers[0].dtype == torch.float32
+                and len(tails[0]) >= 1 and S * B * int(np.prod(tails[0])) * buffers[0].element_size() <= 2**26)
+        single = isinstance(state if given else tree.embeddings, torch.Tensor)
+        return cls(buffers, spec, single, fast, device, tails[0] if fast else ())
+
+    def nodes(self, B: int, M: int) -> Any:
+        """The node states as the root state's structure, leaves ``[B, M, ...]``."""
+        return pytree.tree_unflatten([b.view((B, M) + tuple(b.shape[1:])) for b in self.buffers], self.spec)
 
     def fresh_inputs(self, n: int) -> tuple[torch.Tensor | None, np.ndarray]:
         """``n`` rows the walk fills with parents' states (``[n, *tail]`` and its ``[n, D]`` numpy view):
@@ -133,7 +270,7 @@ class _Answers:
     def __init__(self, A: int, spec: Any, buffers: list[torch.Tensor], fast: bool) -> None:
         self.A, self.spec, self.buffers, self.fast = A, spec, buffers, fast
         self.tail = tuple(buffers[0].shape[1:]) if fast else ()
-        self.buf = np.zeros(10, dtype=np.int64)
+        self.buf = np.zeros(ANS_SLOTS, dtype=np.int64)
         self.keep: tuple = ()
 
     def load(self, out: Any, n: int) -> np.ndarray:
@@ -155,12 +292,12 @@ class _Answers:
             if self.fast:
                 ns = ns.detach().to("cpu", f32).contiguous()
         b = self.buf
-        b[0], b[1] = r.data_ptr(), r.stride(0)
-        b[2], b[3] = d.data_ptr(), d.stride(0)
-        b[4], b[5], b[6] = lg.data_ptr(), lg.stride(0), lg.stride(1)
-        b[7], b[8] = v.data_ptr(), v.stride(0)
+        b[ANS_REWARD], b[ANS_REWARD_STRIDE] = r.data_ptr(), r.stride(0)
+        b[ANS_DISCOUNT], b[ANS_DISCOUNT_STRIDE] = d.data_ptr(), d.stride(0)
+        b[ANS_LOGITS], b[ANS_LOGITS_STRIDE0], b[ANS_LOGITS_STRIDE1] = lg.data_ptr(), lg.stride(0), lg.stride(1)
+        b[ANS_VALUE], b[ANS_VALUE_STRIDE] = v.data_ptr(), v.stride(0)
         if self.fast:
-            b[9] = ns.data_ptr()
+            b[ANS_NEXT_STATE] = ns.data_ptr()
         self.keep = (r, d, lg, v, ns)
         return b
 
@@ -225,7 +362,7 @@ class _Search:
         invalid_actions: torch.Tensor | None = None,
         tree: Tree | None = None,
     ) -> SearchResult:
-        """Run ``num_simulations`` simulations from ``B`` roots and choose an action for each.
+        """Run ``S = num_simulations`` simulations from ``B`` roots and choose an action for each.
 
         Args:
             recurrent: ``recurrent(state, action [B]) -> (reward [B], discount [B], prior_logits [B, A],
@@ -242,173 +379,103 @@ class _Search:
         Returns:
             A :class:`SearchResult`.
         """
-        given = [x is not None for x in (prior_logits, value, state)]
-        if any(given) and not all(given):
-            raise ValueError("prior_logits, value and state must be given together (or all left out with tree)")
-        if not any(given) and tree is None:
-            raise ValueError("search needs the root's prior_logits, value and state (or a tree to continue)")
-        if tree is not None and not isinstance(tree, Tree):
-            raise TypeError(f"tree must be a recede Tree (result.tree.subtree(action)), got {type(tree).__name__}")
-
-        if all(given):
-            if not isinstance(prior_logits, torch.Tensor) or prior_logits.dim() != 2:
-                raise ValueError(f"prior_logits must be a tensor of shape [B, A], got "
-                                 f"{getattr(prior_logits, 'shape', type(prior_logits).__name__)}")
-            B, A = int(prior_logits.shape[0]), int(prior_logits.shape[1])
-            if not isinstance(value, torch.Tensor) or tuple(value.shape) != (B,):
-                raise ValueError(f"value must be a tensor of shape [B] = [{B}], got "
-                                 f"{getattr(value, 'shape', type(value).__name__)}")
-            leaves = pytree.tree_leaves(state)
-            if not leaves or not all(isinstance(x, torch.Tensor) for x in leaves):
-                raise TypeError("state must be a tensor or a structure of tensors")
-            for x in leaves:
-                if x.dim() < 1 or x.shape[0] != B:
-                    raise ValueError(f"every leaf of state must have the batch B = {B} leading, got {tuple(x.shape)}")
-            device = leaves[0].device
-        else:
-            B, A = tree.batch_size, tree.num_actions
-            device = pytree.tree_leaves(tree.embeddings)[0].device
-        if tree is not None and (tree.batch_size != B or tree.num_actions != A):
-            raise ValueError(f"tree has B = {tree.batch_size}, A = {tree.num_actions}, but the root has "
-                             f"B = {B}, A = {A}")
-        if A < 1:
-            raise ValueError("prior_logits must have at least one action (A >= 1)")
-
-        if invalid_actions is None:
-            invalid = np.zeros((B, A), dtype=np.bool_)
-        else:
-            if not isinstance(invalid_actions, torch.Tensor) or tuple(invalid_actions.shape) != (B, A):
-                raise ValueError(f"invalid_actions must be a bool tensor of shape [B, A] = [{B}, {A}], got "
-                                 f"{getattr(invalid_actions, 'shape', type(invalid_actions).__name__)}")
-            invalid = invalid_actions.detach().cpu().to(torch.bool).numpy()
-            if invalid.all(axis=1).any():
-                rows = np.nonzero(invalid.all(axis=1))[0].tolist()
-                raise ValueError(f"invalid_actions marks every action invalid in rows {rows}")
-
+        given, B, A, device = _root_shape(prior_logits, value, state, tree)
+        invalid = _invalid_mask(invalid_actions, B, A)
         S = self.num_simulations
-        reused = 0 if tree is None else int(tree.node_count.max())
-        M = max(reused, 1) + S
-        arrays = empty_arrays(B, M, A)
-        node_count = np.ones(B, dtype=np.int32)
-        minmax = np.empty((B, 2), dtype=np.float64)
-        minmax[:, 0], minmax[:, 1] = np.inf, -np.inf
-        if tree is not None:
-            m_old = tree.num_nodes
-            for f in _NODE_FIELDS + _EDGE_FIELDS:
-                arrays[f][:, :m_old] = getattr(tree, f).numpy()
-            node_count[:] = tree.node_count.numpy()
-            empty_rows = node_count == 0
-            if empty_rows.any() and not all(given):
-                raise ValueError(f"tree rows {np.nonzero(empty_rows)[0].tolist()} have no subtree (their child "
-                                 "was never expanded): pass prior_logits, value and state for a fresh root")
-            node_count[empty_rows] = 1
-            # clear what an empty row may hold
-            for f in _NODE_FIELDS + _EDGE_FIELDS:
-                if empty_rows.any():
-                    fresh = empty_arrays(1, M, A)[f][0]
-                    arrays[f][empty_rows] = fresh
-
+        M = max(0 if tree is None else int(tree.node_count.max()), 1) + S  # the kept nodes, one per simulation
+        arrays, node_count, minmax = _start_arrays(tree, B, M, A, given)
         with torch.no_grad():
-            # ---------------------------------------------------------- the root
-            if all(given):
-                logits_np = prior_logits.detach().to("cpu", torch.float32).numpy()
-                value_np = value.detach().to("cpu", torch.float32).numpy()
-                fresh_rows = np.ones(B, dtype=np.bool_) if tree is None else (tree.node_count.numpy() == 0)
-            else:
-                logits_np, value_np, fresh_rows = _NO_F32, _NO_F32[0], _NO_BOOL
-            gamma, exp_draws = self._root_draws(B, A)
-            root = np.empty((3, B, A), dtype=np.float32)
-            considered = np.empty(B, dtype=np.int64)
-            bad = _roots.prepare_root(all(given), logits_np, value_np, fresh_rows, invalid,
-                                      self._mode == _kernels.MODE_PUCT, getattr(self, "dirichlet_fraction", 0.0), gamma,
-                                      getattr(self, "gumbel_scale", 0.0),
-                                      exp_draws, self._max_considered(), arrays["inode"], arrays["fnode"],
-                                      arrays["iedge"], arrays["fedge"], root, considered)
-            if bad:
-                raise ValueError("value must be finite at every root")
+            root, considered = self._prepare_root(arrays, prior_logits, value, tree, invalid, given)
             table = self._table()
             new_visits = np.zeros((B, A), dtype=np.int32)
             if self._qnorm == _kernels.QNORM_TREE and tree is not None:
-                _kernels.recompute_minmax(node_count, arrays["children_visits"], arrays["children_rewards"],
-                                          arrays["children_discounts"], arrays["children_values"], minmax)
-
-            # ---------------------------------------------------------- embeddings [B * M, ...]
-            if all(given):
-                root_leaves, spec = pytree.tree_flatten(state)
-                tails = [tuple(x.shape[1:]) for x in root_leaves]
-            else:
-                root_leaves, spec = pytree.tree_flatten(tree.embeddings)
-                tails = [tuple(x.shape[2:]) for x in root_leaves]
-            old_leaves = pytree.tree_leaves(tree.embeddings) if tree is not None else None
-            buffers = []
-            for i, (leaf, tail) in enumerate(zip(root_leaves, tails, strict=True)):
-                buf = torch.zeros((B * M,) + tail, dtype=leaf.dtype, device=device)
-                if old_leaves is not None:
-                    old = old_leaves[i]
-                    if tuple(old.shape[2:]) != tail:
-                        raise ValueError(f"tree embeddings have shape {tuple(old.shape[2:])} per node, but state "
-                                         f"has {tail}")
-                    buf.view((B, M) + tail)[:, : old.shape[1]] = old.to(device)
-                if all(given):
-                    buf.view((B, M) + tail)[:, 0] = leaf.detach().to(device)
-                buffers.append(buf)
-            # one CPU float tensor per node: the compiled walk moves the embeddings itself
-            fast = (len(buffers) == 1 and device.type == "cpu" and buffers[0].dtype == torch.float32
-                    and len(tails[0]) >= 1 and S * B * int(np.prod(tails[0])) * buffers[0].element_size() <= 2**26)
-            single = isinstance(state if all(given) else tree.embeddings, torch.Tensor)
-
-            # ---------------------------------------------------------- simulations
-            max_depth = M + 1 if self.max_depth is None else self.max_depth
-            cfg = np.array([self._mode, self._qnorm, self._c1, self._c2, self._value_scale, self._maxvisit_init,
-                            float(self._rescale), float(self._mixed), -1.0 if self.zero_sum else 1.0,
-                            float(max_depth)], dtype=np.float64)
+                _kernels.recompute_minmax(node_count, arrays["iedge"], arrays["fedge"], minmax)
+            move = _Embeddings.build(state if given else None, tree, B, M, S, device)
+            cfg = self._config(M)
             packs = (arrays["inode"], arrays["fnode"], arrays["iedge"], arrays["fedge"], node_count, minmax, root,
                      new_visits, considered, table)
-            tmp = np.zeros(A, dtype=np.float64)
-            nonfinite = np.zeros(1, dtype=np.int64)
-            move = _Embeddings(buffers, spec, single, fast, device, tails[0] if fast else ())
-            if self._rounds:
-                self._simulate_rounds(recurrent, packs, move, B, A, S, cfg, tmp, nonfinite)
-            else:
-                self._simulate(recurrent, packs, move, B, A, S, cfg, tmp, nonfinite)
-            if nonfinite[0]:
-                raise ValueError(f"recurrent returned a non-finite reward, discount or value (or NaN logits) at "
-                                 f"{int(nonfinite[0])} of {B * S} leaves")
-            qvalues = np.empty((B, A), dtype=np.float32)
-            completed = np.empty((B, A), dtype=np.float32)
-            _kernels.root_summary(arrays["children_visits"], arrays["children_rewards"],
-                                  arrays["children_discounts"], arrays["children_values"],
-                                  arrays["prior"], root[1], arrays["raw_values"], arrays["node_values"],
-                                  self._value_scale, self._maxvisit_init, self._rescale, self._mixed, qvalues,
-                                  completed)
-            action = np.empty(B, dtype=np.int64)
-            weights = np.empty((B, A), dtype=np.float32)
-            self._finish(arrays, root, completed, new_visits, invalid, action, weights)
-            embeddings = pytree.tree_unflatten(
-                [b.view((B, M) + tuple(b.shape[1:])) for b in buffers], spec)
-            result_tree = Tree(node_count=torch.from_numpy(node_count), embeddings=embeddings,
-                               **{f: torch.from_numpy(arrays[f]) for f in _NODE_FIELDS + _EDGE_FIELDS})
-            return SearchResult(
-                action=torch.from_numpy(action),
-                action_weights=torch.from_numpy(weights),
-                root_value=torch.from_numpy(arrays["node_values"][:, 0].copy()),
-                qvalues=torch.from_numpy(qvalues),
-                visit_counts=torch.from_numpy(arrays["children_visits"][:, 0].astype(np.int64)),
-                tree=result_tree,
-                simulations=S,
-            )
+            self._run(recurrent, packs, move, B, A, S, cfg)
+            return self._result(arrays, node_count, root, new_visits, invalid, cfg, move, S)
 
     __call__ = search
+
+    # ------------------------------------------------------------------ the steps of a search
+    def _prepare_root(self, arrays: dict, prior_logits: torch.Tensor | None, value: torch.Tensor | None,
+                      tree: Tree | None, invalid: np.ndarray, given: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Write the roots into ``arrays`` (the model's ``prior_logits [B, A]``, ``value [B]`` if ``given``)
+        and draw their noise; returns the search-time prior ``root [ROOT_SLOTS, B, A]`` and ``considered [B]``,
+        Gumbel's candidates per row."""
+        B, A = invalid.shape
+        if given:
+            logits_np = prior_logits.detach().to("cpu", torch.float32).numpy()
+            value_np = value.detach().to("cpu", torch.float32).numpy()
+            fresh_rows = np.ones(B, dtype=np.bool_) if tree is None else (tree.node_count.numpy() == 0)
+        else:
+            logits_np, value_np, fresh_rows = _NO_F32, _NO_F32[0], _NO_BOOL
+        gamma, exp_draws = self._root_draws(B, A)
+        root = np.empty((ROOT_SLOTS, B, A), dtype=np.float32)
+        considered = np.empty(B, dtype=np.int64)
+        bad = _roots.prepare_root(given, logits_np, value_np, fresh_rows, invalid, self._mode == _kernels.MODE_PUCT,
+                                  getattr(self, "dirichlet_fraction", 0.0), gamma, getattr(self, "gumbel_scale", 0.0),
+                                  exp_draws, self._max_considered(), arrays["inode"], arrays["fnode"],
+                                  arrays["iedge"], arrays["fedge"], root, considered)
+        if bad:
+            raise ValueError("value must be finite at every root")
+        return root, considered
+
+    def _config(self, M: int) -> np.ndarray:
+        """The settings the compiled walk reads, ``cfg [CFG_SLOTS]`` float64, for ``M`` node slots per row."""
+        cfg = np.empty(CFG_SLOTS, dtype=np.float64)
+        cfg[CFG_C1], cfg[CFG_C2] = self._c1, self._c2
+        cfg[CFG_VALUE_SCALE], cfg[CFG_MAXVISIT_INIT] = self._value_scale, self._maxvisit_init
+        cfg[CFG_RESCALE], cfg[CFG_MIXED] = float(self._rescale), float(self._mixed)
+        cfg[CFG_DISCOUNT_SIGN] = -1.0 if self.zero_sum else 1.0
+        cfg[CFG_MAX_DEPTH] = float(M + 1 if self.max_depth is None else self.max_depth)
+        return cfg
+
+    def _run(self, recurrent: Recurrent, packs: tuple, move: _Embeddings, B: int, A: int, S: int,
+             cfg: np.ndarray) -> None:
+        """The ``S`` simulations of ``B`` roots; raises if the model gave a non-finite answer."""
+        tmp = np.zeros(A, dtype=np.float64)
+        nonfinite = np.zeros(1, dtype=np.int64)
+        simulate = self._simulate_rounds if self._rounds else self._simulate
+        simulate(recurrent, packs, move, B, A, S, cfg, tmp, nonfinite)
+        if nonfinite[0]:
+            raise ValueError(f"recurrent returned a non-finite reward, discount or value (or NaN logits) at "
+                             f"{int(nonfinite[0])} of {B * S} leaves")
+
+    def _result(self, arrays: dict, node_count: np.ndarray, root: np.ndarray, new_visits: np.ndarray,
+                invalid: np.ndarray, cfg: np.ndarray, move: _Embeddings, S: int) -> SearchResult:
+        """The chosen ``action [B]``, the policy target ``[B, A]`` and the root's summary, with the tree."""
+        B, A = invalid.shape
+        M = arrays["parents"].shape[1]
+        qvalues = np.empty((B, A), dtype=np.float32)
+        completed = np.empty((B, A), dtype=np.float32)
+        _kernels.root_summary(arrays["fnode"], arrays["iedge"], arrays["fedge"], root, cfg, qvalues, completed)
+        action = np.empty(B, dtype=np.int64)
+        weights = np.empty((B, A), dtype=np.float32)
+        self._finish(arrays, root, completed, new_visits, invalid, action, weights)
+        result_tree = Tree(node_count=torch.from_numpy(node_count), embeddings=move.nodes(B, M),
+                           **{f: torch.from_numpy(arrays[f]) for f in _NODE_FIELDS + _EDGE_FIELDS})
+        return SearchResult(
+            action=torch.from_numpy(action),
+            action_weights=torch.from_numpy(weights),
+            root_value=torch.from_numpy(arrays["node_values"][:, 0].copy()),
+            qvalues=torch.from_numpy(qvalues),
+            visit_counts=torch.from_numpy(arrays["children_visits"][:, 0].astype(np.int64)),
+            tree=result_tree,
+            simulations=S,
+        )
 
     # ------------------------------------------------------------------ the simulation loops
     def _simulate(self, recurrent: Recurrent, packs: tuple, move: _Embeddings, B: int, A: int, S: int,
                   cfg: np.ndarray, tmp: np.ndarray, nonfinite: np.ndarray) -> None:
         """One simulation per model call, each for all ``B`` roots."""
-        leaf = np.zeros((5, B), dtype=np.int64)
+        leaf = np.zeros((LEAF_SLOTS, B), dtype=np.int64)
         actions = np.zeros((S, B), dtype=np.int64)  # one row per simulation: what recurrent saw stays
         action_rows = torch.from_numpy(actions).unbind(0)
-        parent_flat_t = torch.from_numpy(leaf[3])
-        leaf_flat_t = torch.from_numpy(leaf[4])
+        parent_flat_t = torch.from_numpy(leaf[LEAF_PARENT_FLAT])
+        leaf_flat_t = torch.from_numpy(leaf[LEAF_NODE_FLAT])
         inputs_t, flat_inputs = move.fresh_inputs(S * B)
         fast, store, on_cpu, device = move.fast, move.store, move.on_cpu, move.device
         if fast:
@@ -435,7 +502,7 @@ class _Search:
                          cfg: np.ndarray, tmp: np.ndarray, nonfinite: np.ndarray) -> None:
         """One sequential-halving round per model call (Gumbel): up to ``considered`` leaves per root."""
         W = max(1, min(A, self._max_considered()))
-        leaf = np.zeros((5, B * W), dtype=np.int64)
+        leaf = np.zeros((LEAF_SLOTS, B * W), dtype=np.int64)
         slot_row = np.zeros(B * W, dtype=np.int64)
         actions = np.zeros(B * S, dtype=np.int64)  # consecutive slices per call: what recurrent saw stays
         actions_t = torch.from_numpy(actions)
@@ -453,13 +520,13 @@ class _Search:
         while n > 0:
             act = actions_t[off:off + n]
             act = act if on_cpu else act.to(device)
-            st = inputs_t[off:off + n] if fast else move.gather(torch.from_numpy(leaf[3, :n]))
+            st = inputs_t[off:off + n] if fast else move.gather(torch.from_numpy(leaf[LEAF_PARENT_FLAT, :n]))
             out = recurrent(st, act)
             if first:
                 self._check_output(out, n, A, move.spec, move.buffers)
                 first = False
             if not fast:
-                move.scatter(torch.from_numpy(leaf[4, :n]), out[4])
+                move.scatter(torch.from_numpy(leaf[LEAF_NODE_FLAT, :n]), out[4])
             ans = answers.load(out, n)
             off += n
             n = step(*packs, sims_done, n, ans, leaf, slot_row, actions[off:], fast, store,

@@ -14,12 +14,19 @@ from recede.planners.mcts import _kernels
 
 __all__ = ["Tree"]
 
-_PACKS = (
-    ("parents", "action_from_parent", "node_visits"),
-    ("node_values", "raw_values"),
-    ("children_index", "children_visits"),
-    ("children_rewards", "children_discounts", "children_values", "prior_logits", "prior"),
-)
+# pack: (dtype, per edge, {field: its slot in the pack}), the slots as the compiled walk reads them
+_PACKS = {
+    "inode": (np.int32, False, {"parents": _kernels.INODE_PARENTS,
+                                "action_from_parent": _kernels.INODE_ACTION_FROM_PARENT,
+                                "node_visits": _kernels.INODE_VISITS}),
+    "fnode": (np.float32, False, {"node_values": _kernels.FNODE_VALUES, "raw_values": _kernels.FNODE_RAW_VALUES}),
+    "iedge": (np.int32, True, {"children_index": _kernels.IEDGE_CHILDREN,
+                               "children_visits": _kernels.IEDGE_VISITS}),
+    "fedge": (np.float32, True, {"children_rewards": _kernels.FEDGE_REWARDS,
+                                 "children_discounts": _kernels.FEDGE_DISCOUNTS,
+                                 "children_values": _kernels.FEDGE_VALUES,
+                                 "prior_logits": _kernels.FEDGE_PRIOR_LOGITS, "prior": _kernels.FEDGE_PRIOR}),
+}
 _NODE_FIELDS = ("parents", "action_from_parent", "node_visits", "node_values", "raw_values")
 _EDGE_FIELDS = ("children_index", "children_visits", "children_rewards", "children_discounts",
                 "children_values", "prior_logits", "prior")
@@ -140,18 +147,14 @@ class Tree:
 def empty_arrays(B: int, M: int, A: int) -> dict[str, np.ndarray]:
     """Fresh statistics for ``B`` rows of ``M`` node slots: zeros, with every edge unexpanded.
 
-    The statistics are packed by type and rank (``inode [3, B, M]``, ``fnode [2, B, M]``,
-    ``iedge [2, B, M, A]``, ``fedge [5, B, M, A]``) for the compiled walk; the returned dict holds
-    the packs and, under each field's name, a view of its slice.
+    The statistics are packed by type and rank (``inode [INODE_SLOTS, B, M]``, ``fnode [FNODE_SLOTS, B, M]``,
+    ``iedge [IEDGE_SLOTS, B, M, A]``, ``fedge [FEDGE_SLOTS, B, M, A]``, slots named in ``_kernels``) for the
+    compiled walk; the returned dict holds the packs and, under each field's name, a view of its slot.
     """
-    out: dict[str, np.ndarray] = {
-        "inode": np.zeros((3, B, M), dtype=np.int32),
-        "fnode": np.zeros((2, B, M), dtype=np.float32),
-        "iedge": np.zeros((2, B, M, A), dtype=np.int32),
-        "fedge": np.zeros((5, B, M, A), dtype=np.float32),
-    }
-    for pack, names in (("inode", _PACKS[0]), ("fnode", _PACKS[1]), ("iedge", _PACKS[2]), ("fedge", _PACKS[3])):
-        for i, f in enumerate(names):
+    out: dict[str, np.ndarray] = {}
+    for pack, (dtype, per_edge, slots) in _PACKS.items():
+        out[pack] = np.zeros((len(slots), B, M) + ((A,) if per_edge else ()), dtype=dtype)
+        for f, i in slots.items():
             out[f] = out[pack][i]
     out["children_index"].fill(-1)
     out["parents"].fill(-1)
