@@ -531,12 +531,46 @@ def test_bad_inputs_name_the_argument():
     with pytest.raises(ValueError, match="prior_logits"):
         search(wrong, lg, v, s)
 
+
+# ----------------------------------------------------------------------------------------- non-finite answers
+@pytest.mark.parametrize("name", list(SEARCHES))
+def test_nan_for_one_action_is_counted_and_never_reaches_the_policy(name):
+    """NaN reward, value and logits after action 1: each such answer is counted in its row, and the
+    action, policy target, root value and tree stay finite."""
+    model = TableModel(3, seed=4, actions=3, horizon=4)
+    per_row = model.size // model.B
+    expected = torch.zeros(3, dtype=torch.int64)
+
+    def poisoned(state, action):
+        r, d, lgs, val, nxt = model(state, action)
+        bad = action == 1
+        expected.index_add_(0, state[bad, 0].long() // per_row, torch.ones(int(bad.sum()), dtype=torch.int64))
+        nan = torch.tensor(float("nan"))
+        return (torch.where(bad, nan, r), d, torch.where(bad[:, None], nan, lgs), torch.where(bad, nan, val), nxt)
+
+    r = SEARCHES[name](30)(poisoned, *model.root())
+    assert r.nonfinite.shape == (3,) and r.nonfinite.dtype == torch.int64
+    assert torch.equal(r.nonfinite, expected) and (r.nonfinite > 0).all()
+    assert torch.isfinite(r.action_weights).all() and torch.allclose(r.action_weights.sum(1), torch.ones(3))
+    assert torch.isfinite(r.root_value).all() and torch.isfinite(r.qvalues).all()
+    assert ((r.action >= 0) & (r.action < 3)).all()
+    for f in ("node_values", "raw_values", "children_rewards", "children_values", "prior"):
+        assert torch.isfinite(getattr(r.tree, f)).all(), f
+    clean = SEARCHES[name](30)(model, *model.root())
+    assert (clean.nonfinite == 0).all()
+
+
+def test_every_answer_nonfinite_is_counted_not_raised():
+    model = TableModel(2)
+    lg, v, s = model.root()
+
     def nan(state, action):
         r, d, lgs, val, nxt = model(state, action)
-        return r, d, lgs, val * float("nan"), nxt
+        return r, d * float("inf"), lgs, val * float("nan"), nxt
 
-    with pytest.raises(ValueError, match="non-finite"):
-        search(nan, lg, v, s)
+    r = MuZeroSearch(num_simulations=3)(nan, lg, v, s)
+    assert r.nonfinite.tolist() == [3, 3]
+    assert torch.isfinite(r.action_weights).all() and torch.isfinite(r.root_value).all()
 
 
 # ----------------------------------------------------------------------------------------- goldens

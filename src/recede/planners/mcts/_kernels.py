@@ -369,7 +369,11 @@ def _expand_prior(b, c, s, in_logits, prior_logits, prior, tmp):
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_reward, in_discount, in_logits,
                  in_value, leaf, fast_emb, store, next_state, discount_sign, tmp, nonfinite, qnorm):
-    """Back up model answer ``s`` of row ``b``: expand (or revisit) leaf ``leaf[LEAF_NODE, s]``, then its path."""
+    """Back up model answer ``s`` of row ``b``: expand (or revisit) leaf ``leaf[LEAF_NODE, s]``, then its path.
+
+    A non-finite reward, discount or value reads as 0 (and NaN/``+inf`` logits as in :func:`_expand_prior`);
+    such an answer counts once in ``nonfinite[b]``.
+    """
     (parents, action_from_parent, node_visits, node_values, raw_values, children_index, children_visits,
      children_rewards, children_discounts, children_values, prior_logits, prior) = _unpack(inode, fnode, iedge, fedge)
     p = leaf[LEAF_PARENT, s]
@@ -402,7 +406,7 @@ def _backup_slot(b, s, inode, fnode, iedge, fedge, minmax, root_new_visits, in_r
         node_values[b, c] = (node_values[b, c] * cnt + v) / (cnt + 1)
         node_visits[b, c] = cnt + 1
     if bad:
-        nonfinite[0] += 1
+        nonfinite[b] += 1
     children_rewards[b, p, a] = r
     children_discounts[b, p, a] = d
     raw_values[b, c] = v
@@ -497,7 +501,8 @@ def _step(inode, fnode, iedge, fedge, node_count, minmax, root, root_new_visits,
     is written into ``store [B * M, D]`` at the leaves, and the next parents' rows are gathered into
     ``state_in [B, D]``; otherwise the driver moves embeddings with torch.
     ``sim`` is the index, within this search, of the simulation about to be selected.
-    ``nonfinite[0]`` counts model answers with a NaN/inf reward, discount or value, or NaN logits.
+    ``nonfinite [B]`` counts, per row, the model answers with a NaN/inf reward, discount or value, or
+    NaN/``+inf`` logits; :func:`_backup_slot` backs them up as 0 (logits: as the largest other one).
     """
     B = inode.shape[1]
     if pending:

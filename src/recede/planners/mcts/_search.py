@@ -80,6 +80,9 @@ class SearchResult:
         visit_counts: ``[B, A]`` int64, the root's visit counts (those of a reused subtree included).
         tree: the whole search tree; ``tree.subtree(action)`` warm-starts the next step.
         simulations: simulations run in this search.
+        nonfinite: ``[B]`` int64, the model answers of this search with a NaN or infinite reward,
+            discount or value, or NaN/``+inf`` logits; such values are backed up as 0 (logits: as
+            the largest finite one), so the action and the policy target stay finite.
     """
 
     action: torch.Tensor
@@ -89,6 +92,7 @@ class SearchResult:
     visit_counts: torch.Tensor
     tree: Tree
     simulations: int
+    nonfinite: torch.Tensor
 
 
 def _check_int(name: str, value: Any, low: int) -> int:
@@ -394,8 +398,8 @@ class _Search:
             cfg = self._config(M)
             packs = (arrays["inode"], arrays["fnode"], arrays["iedge"], arrays["fedge"], node_count, minmax, root,
                      new_visits, considered, table)
-            self._run(recurrent, packs, move, B, A, S, cfg)
-            return self._result(arrays, node_count, root, new_visits, invalid, cfg, move, S)
+            nonfinite = self._run(recurrent, packs, move, B, A, S, cfg)
+            return self._result(arrays, node_count, root, new_visits, invalid, cfg, move, S, nonfinite)
 
     __call__ = search
 
@@ -434,18 +438,17 @@ class _Search:
         return cfg
 
     def _run(self, recurrent: Recurrent, packs: tuple, move: _Embeddings, B: int, A: int, S: int,
-             cfg: np.ndarray) -> None:
-        """The ``S`` simulations of ``B`` roots; raises if the model gave a non-finite answer."""
+             cfg: np.ndarray) -> np.ndarray:
+        """The ``S`` simulations of ``B`` roots; returns ``nonfinite [B]``, the non-finite answers per row."""
         tmp = np.zeros(A, dtype=np.float64)
-        nonfinite = np.zeros(1, dtype=np.int64)
+        nonfinite = np.zeros(B, dtype=np.int64)
         simulate = self._simulate_rounds if self._rounds else self._simulate
         simulate(recurrent, packs, move, B, A, S, cfg, tmp, nonfinite)
-        if nonfinite[0]:
-            raise ValueError(f"recurrent returned a non-finite reward, discount or value (or NaN logits) at "
-                             f"{int(nonfinite[0])} of {B * S} leaves")
+        return nonfinite
 
     def _result(self, arrays: dict, node_count: np.ndarray, root: np.ndarray, new_visits: np.ndarray,
-                invalid: np.ndarray, cfg: np.ndarray, move: _Embeddings, S: int) -> SearchResult:
+                invalid: np.ndarray, cfg: np.ndarray, move: _Embeddings, S: int,
+                nonfinite: np.ndarray) -> SearchResult:
         """The chosen ``action [B]``, the policy target ``[B, A]`` and the root's summary, with the tree."""
         B, A = invalid.shape
         M = arrays["parents"].shape[1]
@@ -465,6 +468,7 @@ class _Search:
             visit_counts=torch.from_numpy(arrays["children_visits"][:, 0].astype(np.int64)),
             tree=result_tree,
             simulations=S,
+            nonfinite=torch.from_numpy(nonfinite),
         )
 
     # ------------------------------------------------------------------ the simulation loops
