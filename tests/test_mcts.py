@@ -464,6 +464,22 @@ def test_structured_state_and_float64_model_match_the_tensor_path(name):
 
 
 @pytest.mark.parametrize("name", list(SEARCHES))
+def test_one_leaf_dict_state_reaches_the_model_as_a_dict(name):
+    model = TableModel(3, seed=10, actions=3)
+    lg, v, s = model.root()
+
+    def dict_model(state, action):
+        assert isinstance(state, dict)
+        r, d, lgs, val, nxt = model(state["x"], action)
+        return r, d, lgs, val, {"x": nxt}
+
+    plain = SEARCHES[name](20)(model, lg, v, s)
+    structured = SEARCHES[name](20)(dict_model, lg, v, {"x": s})
+    assert torch.equal(plain.visit_counts, structured.visit_counts)
+    assert torch.equal(structured.tree.embeddings["x"], plain.tree.embeddings)
+
+
+@pytest.mark.parametrize("name", list(SEARCHES))
 def test_strided_expanded_and_noncontiguous_answers_read_as_their_values(name):
     """The walk reads the model's answers in place (addresses and strides): a broadcast reward, logits and
     value sliced out of one output, a non-contiguous next state and a float64 reward all give the tree

@@ -232,10 +232,10 @@ class _Embeddings:
             if given:
                 buf.view((B, M) + tail)[:, 0] = leaf.detach().to(device)
             buffers.append(buf)
-        # one CPU float tensor per node: the compiled walk moves the embeddings itself
-        fast = (len(buffers) == 1 and device.type == "cpu" and buffers[0].dtype == torch.float32
-                and len(tails[0]) >= 1 and S * B * int(np.prod(tails[0])) * buffers[0].element_size() <= 2**26)
         single = isinstance(state if given else tree.embeddings, torch.Tensor)
+        # a plain CPU float tensor per node: the compiled walk moves the embeddings itself
+        fast = (single and device.type == "cpu" and buffers[0].dtype == torch.float32
+                and len(tails[0]) >= 1 and S * B * int(np.prod(tails[0])) * buffers[0].element_size() <= 2**26)
         return cls(buffers, spec, single, fast, device, tails[0] if fast else ())
 
     def nodes(self, B: int, M: int) -> Any:
