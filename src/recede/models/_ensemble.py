@@ -82,6 +82,41 @@ def _pets_decays(n_layers: int) -> list[float]:
     return [float(x) for x in np.linspace(2.5e-5, 1e-4, n_layers)]
 
 
+def _layer_decays(weight_decay: float | Sequence[float] | None, n_lin: int) -> list[float]:
+    """The L2 of each of the ``n_lin`` layers: PETS' (None), one for all (a number) or one per layer."""
+    if weight_decay is None:
+        return _pets_decays(n_lin)
+    if isinstance(weight_decay, (int, float)):
+        return [float(weight_decay)] * n_lin
+    decays = [float(x) for x in weight_decay]
+    if len(decays) != n_lin:
+        raise ValueError(f"weight_decay needs {n_lin} values (one per layer), got {len(decays)}")
+    return decays
+
+
+def _check_settings(obs_dim: Any, action_dim: Any, members: Any, elites: Any, hidden: Any, layers: Any,
+                    propagation: Any, reward_fn: Any, terminated_fn: Any, learned_reward: Any) -> int:
+    """Raise on a bad :class:`EnsembleModel` setting; returns the number of elites (``None``: all members)."""
+    for name, v in (("obs_dim", obs_dim), ("action_dim", action_dim), ("members", members),
+                    ("hidden", hidden), ("layers", layers)):
+        if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {v!r}")
+    elites = members if elites is None else elites
+    if not isinstance(elites, int) or not 1 <= elites <= members:
+        raise ValueError(f"elites must be an int in [1, members={members}], got {elites!r}")
+    if propagation not in PROPAGATIONS:
+        raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
+    if reward_fn is None and not learned_reward:
+        raise ValueError("EnsembleModel needs a known reward_fn or learned_reward=True")
+    if reward_fn is not None and learned_reward:
+        raise ValueError("pass either reward_fn or learned_reward=True, not both")
+    if reward_fn is not None and not callable(reward_fn):
+        raise TypeError(f"reward_fn must be callable, got {type(reward_fn).__name__}")
+    if terminated_fn is not None and not callable(terminated_fn):
+        raise TypeError(f"terminated_fn must be callable, got {type(terminated_fn).__name__}")
+    return elites
+
+
 class EnsembleModel(WorldModel):
     """A PETS probabilistic ensemble over vector observations (the state is the observation).
 
@@ -126,21 +161,8 @@ class EnsembleModel(WorldModel):
         seed: int = 0,
     ) -> None:
         super().__init__()
-        for name, v in (("obs_dim", obs_dim), ("action_dim", action_dim), ("members", members),
-                        ("hidden", hidden), ("layers", layers)):
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {v!r}")
-        elites = members if elites is None else elites
-        if not isinstance(elites, int) or not 1 <= elites <= members:
-            raise ValueError(f"elites must be an int in [1, members={members}], got {elites!r}")
-        if propagation not in PROPAGATIONS:
-            raise ValueError(f"propagation must be one of {PROPAGATIONS}, got {propagation!r}")
-        if reward_fn is None and not learned_reward:
-            raise ValueError("EnsembleModel needs a known reward_fn or learned_reward=True")
-        if reward_fn is not None and learned_reward:
-            raise ValueError("pass either reward_fn or learned_reward=True, not both")
-        if reward_fn is not None and not callable(reward_fn):
-            raise TypeError(f"reward_fn must be callable, got {type(reward_fn).__name__}")
+        elites = _check_settings(obs_dim, action_dim, members, elites, hidden, layers, propagation, reward_fn,
+                                 terminated_fn, learned_reward)
         self.obs_dim, self.action_dim = obs_dim, action_dim
         self.members, self.num_elites = members, elites
         self.hidden, self.layers = hidden, layers
@@ -150,45 +172,38 @@ class EnsembleModel(WorldModel):
         self.seed = int(seed)
         self.in_dim = obs_dim + action_dim
         self.out_dim = obs_dim + (1 if learned_reward else 0)
-        n_lin = layers + 1
-        if weight_decay is None:
-            decays = _pets_decays(n_lin)
-        elif isinstance(weight_decay, (int, float)):
-            decays = [float(weight_decay)] * n_lin
-        else:
-            decays = [float(x) for x in weight_decay]
-            if len(decays) != n_lin:
-                raise ValueError(f"weight_decay needs {n_lin} values (one per layer), got {len(decays)}")
-        self.weight_decays = decays
+        self.weight_decays = _layer_decays(weight_decay, layers + 1)
+        self._build_parameters(max_logvar, min_logvar)
 
+        self._reward_fn = reward_fn
+        if terminated_fn is not None:
+            object.__setattr__(self, "terminated", terminated_fn)
+        object.__setattr__(self, "uncertainty", self._disagreement)
+        self._propagate = {"ts_inf": self._ts_inf, "ts1": self._ts1, "expectation": self._expectation}[propagation]
+        self._generators: dict[torch.device, torch.Generator] = {}
+        self._cache: tuple[Any, Any, torch.Tensor] | None = None
+
+    def _build_parameters(self, max_logvar: float, min_logvar: float) -> None:
+        """The members' stacked layers (PETS' truncated-normal init from ``seed``), the log-variance bounds
+        and the normalisation and elite buffers."""
         init_gen = torch.Generator().manual_seed(self.seed)
-        sizes = [self.in_dim] + [hidden] * layers + [2 * self.out_dim]
+        sizes = [self.in_dim] + [self.hidden] * self.layers + [2 * self.out_dim]
         self.weights = torch.nn.ParameterList()
         self.biases = torch.nn.ParameterList()
         for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
-            w = torch.empty(members, fan_in, fan_out)
+            w = torch.empty(self.members, fan_in, fan_out)
             std = 1.0 / (2.0 * math.sqrt(fan_in))  # PETS' truncated-normal initialisation
             with torch.no_grad():
                 w.normal_(0.0, std, generator=init_gen).clamp_(-2 * std, 2 * std)
             self.weights.append(torch.nn.Parameter(w))
-            self.biases.append(torch.nn.Parameter(torch.zeros(members, 1, fan_out)))
+            self.biases.append(torch.nn.Parameter(torch.zeros(self.members, 1, fan_out)))
         self.max_logvar = torch.nn.Parameter(torch.full((1, 1, self.out_dim), float(max_logvar)))
         self.min_logvar = torch.nn.Parameter(torch.full((1, 1, self.out_dim), float(min_logvar)))
         self.register_buffer("in_mean", torch.zeros(self.in_dim))
         self.register_buffer("in_std", torch.ones(self.in_dim))
         self.register_buffer("out_mean", torch.zeros(self.out_dim))
         self.register_buffer("out_std", torch.ones(self.out_dim))
-        self.register_buffer("elite_idx", torch.arange(elites, dtype=torch.long))
-
-        self._reward_fn = reward_fn
-        if terminated_fn is not None:
-            if not callable(terminated_fn):
-                raise TypeError(f"terminated_fn must be callable, got {type(terminated_fn).__name__}")
-            object.__setattr__(self, "terminated", terminated_fn)
-        object.__setattr__(self, "uncertainty", self._disagreement)
-        self._propagate = {"ts_inf": self._ts_inf, "ts1": self._ts1, "expectation": self._expectation}[propagation]
-        self._generators: dict[torch.device, torch.Generator] = {}
-        self._cache: tuple[Any, Any, torch.Tensor] | None = None
+        self.register_buffer("elite_idx", torch.arange(self.num_elites, dtype=torch.long))
 
     # ------------------------------------------------------------------------------------ settings
     def config(self) -> dict[str, Any]:
