@@ -142,13 +142,17 @@ def read_json(path: str | os.PathLike) -> Any:
         raise UnsafeCheckpointError(f"{path} is not valid JSON ({e})") from None
 
 
-def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], *, fsync: bool = False) -> Path:
-    """Save NumPy arrays (numeric or bool only: object arrays would need a pickle) as ``.npz`` atomically."""
+def atomic_save_npz(path: str | os.PathLike, arrays: dict[str, np.ndarray], *, fsync: bool = False,
+                    compress: bool = False) -> Path:
+    """Save NumPy arrays (numeric or bool only: object arrays would need a pickle) as ``.npz`` atomically.
+
+    ``compress`` deflates the archive (``np.savez_compressed``); :func:`load_npz` reads either.
+    """
     for k, v in arrays.items():
         if np.asarray(v).dtype == object:
             raise TypeError(f"array {k!r} has dtype object, which NumPy can only store as a pickle")
     buffer = io.BytesIO()
-    np.savez(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
+    (np.savez_compressed if compress else np.savez)(buffer, **{k: np.asarray(v) for k, v in arrays.items()})
     return atomic_write_bytes(path, buffer.getvalue(), fsync=fsync)
 
 

@@ -24,6 +24,16 @@ stored exactly once and loses no stored transition. On reopening, a leftover ``p
   do that), or, without a number (written before numbers were), identical in observations, actions,
   rewards and terminations to the last stored episode (the older remove-after-write commit killed
   half-way): a duplicate, deleted.
+
+Frames: ``ReplayBuffer(directory, obs_dtype=np.uint8)`` keeps pixel observations ``[T + 1, 3, S, S]`` as
+uint8 in memory and on disk (1 000 episodes x 500 frames x 64 x 64 x 3 is 6 GB; nothing here converts
+them to float), and stores finished episodes deflated (``compress``, on by default for integer
+observations): a 500-step 64 x 64 cartpole-swingup episode is 6.2 MB raw and 0.15 MB deflated;
+``np.savez`` takes ~3 ms and ``np.savez_compressed`` ~30 ms, the whole ``finish()`` 50-70 ms against
+90-120 ms (measured on a loaded core). ``pending.npz`` stays raw, since it is rewritten as the episode
+grows: rewriting a frame episode after every step costs O(T) per step (that episode: ~10 s of flushes),
+so frame buffers should set ``flush_every`` (50: ~0.2 s), and a kill then loses at most the last
+``flush_every - 1`` steps of the episode being collected.
 """
 
 from __future__ import annotations
@@ -115,7 +125,11 @@ class Transitions:
 @dataclass(frozen=True)
 class Sequences:
     """A batch of sequences of length ``T``: ``obs [B, T+1, ...]``, ``action [B, T, A]``, ``reward [B, T]``,
-    ``terminated [B, T]``."""
+    ``terminated [B, T]``.
+
+    Alignment (the episode's own): ``action[:, t]`` was taken in ``obs[:, t]``; ``reward[:, t]`` and
+    ``terminated[:, t]`` came with the step it caused, whose observation is ``obs[:, t + 1]``. A model
+    that wants the action that led *into* each frame pairs ``obs[:, 1:]`` with ``action``."""
 
     obs: np.ndarray
     action: np.ndarray
@@ -140,13 +154,14 @@ class EpisodeWriter:
 
     def add(self, action: Any, reward: float, next_obs: Any, terminated: bool, truncated: bool, *,
             flush: bool = True) -> None:
-        """Record one step (and, with ``flush``, make it durable before returning)."""
+        """Record one step; with ``flush``, make the episode so far durable before returning (on every
+        ``buffer.flush_every``-th step)."""
         self.action.append(np.asarray(action, dtype=np.float32).reshape(-1))
         self.reward.append(float(reward))
         self.obs.append(np.asarray(next_obs, dtype=self.buffer.obs_dtype))
         self.terminated.append(bool(terminated))
         self.truncated.append(bool(truncated))
-        if flush:
+        if flush and len(self.action) % self.buffer.flush_every == 0:
             self.flush()
 
     def episode(self, *, interrupted: bool = False) -> Episode:
@@ -188,12 +203,19 @@ class ReplayBuffer:
     Args:
         directory: where episodes are persisted; existing episodes there are loaded, and a leftover
             ``pending.npz`` (a run killed mid-episode or mid-commit) is stored, once (see the module docstring).
-        obs_dtype: dtype observations are stored in.
+        obs_dtype: dtype observations are stored in (``np.uint8`` for frames).
+        compress: store finished episode files deflated; ``None``: when ``obs_dtype`` is an integer type.
+        flush_every: an :class:`EpisodeWriter` rewrites ``pending.npz`` every this many steps (1: each step).
     """
 
-    def __init__(self, directory: str | os.PathLike | None = None, *, obs_dtype: Any = np.float32) -> None:
+    def __init__(self, directory: str | os.PathLike | None = None, *, obs_dtype: Any = np.float32,
+                 compress: bool | None = None, flush_every: int = 1) -> None:
+        if not isinstance(flush_every, int) or flush_every < 1:
+            raise ValueError(f"flush_every must be an int >= 1, got {flush_every!r}")
         self.directory = None if directory is None else Path(directory)
         self.obs_dtype = np.dtype(obs_dtype)
+        self.compress = np.issubdtype(self.obs_dtype, np.integer) if compress is None else bool(compress)
+        self.flush_every = flush_every
         self.episodes: list[Episode] = []
         self.action_dim: int | None = None
         if self.directory is not None:
@@ -260,7 +282,7 @@ class ReplayBuffer:
         if self.directory is not None:
             number = len(self.episodes)
             pending = self.directory / PENDING
-            atomic_save_npz(pending, {**episode.arrays(), _NUMBER: number, _COMPLETE: True})
+            atomic_save_npz(pending, {**episode.arrays(), _NUMBER: number, _COMPLETE: True}, compress=self.compress)
             _commit(pending, self._episode_path(number))
         self._append(episode)
         return episode
@@ -295,10 +317,11 @@ class ReplayBuffer:
         )
 
     def sample_sequences(self, batch_size: int, length: int, *, rng: np.random.Generator) -> Sequences:
-        """``batch_size`` sub-sequences of ``length`` steps, uniformly over valid start points.
+        """``batch_size`` chunks of ``length`` steps (``T = length``, aligned as :class:`Sequences` says).
 
-        Only episodes with at least ``length`` steps are used; starts are weighted so that every valid
-        window is equally likely.
+        A chunk lies inside one episode (it never crosses an episode's end): only episodes with at least
+        ``length`` steps are used, and starts are weighted so that every valid window is equally likely.
+        Only the chunks are gathered (copied), in the stored dtype: frames stay uint8.
         """
         if length < 1 or batch_size < 1:
             raise ValueError(f"batch_size and length must be >= 1, got {batch_size}, {length}")

@@ -1,4 +1,4 @@
-"""dm_control suite tasks (state observations) behind the Gymnasium API, with action repeat.
+"""dm_control suite tasks behind the Gymnasium API, from state or from pixels, with action repeat.
 
 ``recede.envs.make("dmc:cartpole-balance")`` builds :class:`DMCEnv`: the task's observation dict is
 flattened into one float32 vector (in the suite's key order), actions are in ``[-1, 1]^A`` and rescaled
@@ -7,20 +7,36 @@ and DreamerV3 use) with the rewards summed. dm_env's episode end maps to Gymnasi
 defines it: a last step with discount 0 is ``terminated``, one with discount > 0 (the suite's time
 limit) is ``truncated``. The suite tasks run 1000 control steps, so 500 steps at action repeat 2.
 
-Headless: state-based tasks never render; where ``MUJOCO_GL`` is unset and there is no display, EGL is
-selected when its library exists (else rendering is disabled), before dm_control is imported.
+From pixels, ``make("dmc:cartpole-swingup", pixels=64)``: observations are ``[3, 64, 64]`` uint8 frames
+(channels first) rendered after the last repeated step from the task's camera (:data:`PIXEL_CAMERA`),
+shadows and multisampling off; the default action repeat becomes PlaNet's for the domain
+(:data:`PIXEL_ACTION_REPEAT`: cartpole 8, reacher 4, cheetah 4, finger 2, cup 4, walker 2, else 2), so
+cartpole-swingup runs 125 steps. ``action_repeat=`` overrides it in both modes.
+
+Headless: where ``MUJOCO_GL`` is unset and there is no display, EGL (else OSMesa) is selected before
+dm_control is imported; state-based tasks never render and get ``"disable"`` when neither exists, pixel
+tasks raise :class:`RenderBackendError` naming ``MUJOCO_GL`` and what to install.
 """
 
 from __future__ import annotations
 
-import ctypes.util
-import os
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["DMCEnv", "DMC_TASKS", "make_dmc"]
+from recede.envs._pixels import (
+    DEFAULT_ACTION_REPEAT,
+    PIXEL_ACTION_REPEAT,
+    PIXEL_CAMERA,
+    RenderBackendError,
+    fast_visuals,
+    render_backend_error,
+    render_chw,
+    select_gl_backend,
+)
+
+__all__ = ["DMCEnv", "DMC_TASKS", "make_dmc", "RenderBackendError"]
 
 # recede name (after "dmc:") -> (domain, task) of dm_control.suite
 DMC_TASKS: dict[str, tuple[str, str]] = {
@@ -48,59 +64,89 @@ DMC_TASKS: dict[str, tuple[str, str]] = {
 }
 
 
-def _headless_default() -> None:
-    if "MUJOCO_GL" in os.environ or os.environ.get("DISPLAY"):
-        return
-    os.environ["MUJOCO_GL"] = "egl" if ctypes.util.find_library("EGL") else "disable"
-
-
 def flatten_observation(obs: dict[str, Any]) -> np.ndarray:
     """A dm_control observation dict -> one float32 vector (values flattened, in the dict's order)."""
     return np.concatenate([np.asarray(v, dtype=np.float32).reshape(-1) for v in obs.values()])
 
 
 class DMCEnv(gym.Env):
-    """A dm_control suite task as a Gymnasium env.
+    """A dm_control suite task as a Gymnasium env, observed as a state vector or as frames.
 
     Args:
         domain, task: the suite's names (``"cartpole"``, ``"balance"``).
-        action_repeat: physics-control steps per agent step (rewards summed).
+        pixels: ``None`` for state observations ``[D]`` float32; an int ``S`` for frames ``[3, S, S]``
+            uint8 (channels first) from camera ``camera_id``.
+        action_repeat: physics-control steps per agent step (rewards summed); ``None``: 2 from state,
+            PlaNet's per-domain value from pixels (:data:`PIXEL_ACTION_REPEAT`).
+        camera_id: the camera of pixel observations and of :meth:`render`; ``None``: :data:`PIXEL_CAMERA`
+            (0, but 2 for quadruped).
         seed: the task's initial random state (``reset(seed=...)`` reseeds it).
-        render_size: ``(height, width)`` of :meth:`render` frames (``render_mode="rgb_array"``).
+        render_size: ``(height, width)`` of :meth:`render` frames (``render_mode="rgb_array"``), HWC uint8.
         render_mode: ``None`` or ``"rgb_array"``.
+
+    Raises:
+        RenderBackendError: ``pixels`` is set and MuJoCo has no OpenGL backend here.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, domain: str, task: str, *, action_repeat: int = 2, seed: int | None = None,
+    def __init__(self, domain: str, task: str, *, pixels: int | None = None, action_repeat: int | None = None,
+                 camera_id: int | None = None, seed: int | None = None,
                  render_size: tuple[int, int] = (240, 320), render_mode: str | None = None) -> None:
+        if pixels is not None and (not isinstance(pixels, int) or isinstance(pixels, bool) or pixels < 1):
+            raise ValueError(f"pixels must be None or an int >= 1 (the frame size), got {pixels!r}")
+        if action_repeat is None:
+            action_repeat = DEFAULT_ACTION_REPEAT if pixels is None else \
+                PIXEL_ACTION_REPEAT.get(domain, DEFAULT_ACTION_REPEAT)
         if not isinstance(action_repeat, int) or action_repeat < 1:
             raise ValueError(f"action_repeat must be an int >= 1, got {action_repeat!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        _headless_default()
-        from dm_control import suite
+        select_gl_backend(need_render=pixels is not None)
+        try:
+            from dm_control import suite
+        except (ImportError, RuntimeError, OSError, AttributeError) as e:
+            if pixels is None:
+                raise
+            raise render_backend_error(e) from e  # dm_control imports the GL backend MUJOCO_GL names
 
         self._suite = suite
         self.domain, self.task, self.action_repeat = domain, task, action_repeat
+        self.pixels = pixels
+        self.camera_id = PIXEL_CAMERA.get(domain, 0) if camera_id is None else int(camera_id)
         self.render_size, self.render_mode = tuple(render_size), render_mode
-        self._env = suite.load(domain, task, task_kwargs={"random": seed})
+        self._load(seed)
+        if pixels is not None:
+            render_chw(self._env.physics, pixels, self.camera_id)  # fail here, at construction, not mid-run
         spec = self._env.action_spec()
         self._low = np.asarray(spec.minimum, dtype=np.float32)
         self._high = np.asarray(spec.maximum, dtype=np.float32)
-        obs_dim = sum(int(np.prod(s.shape)) for s in self._env.observation_spec().values())
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        if pixels is None:
+            obs_dim = sum(int(np.prod(s.shape)) for s in self._env.observation_spec().values())
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        else:
+            self.observation_space = gym.spaces.Box(0, 255, shape=(3, pixels, pixels), dtype=np.uint8)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=spec.shape, dtype=np.float32)
         # the suite's own time limit, in agent steps
         self.max_episode_steps = int(np.ceil(self._env._step_limit / action_repeat)) \
             if np.isfinite(getattr(self._env, "_step_limit", np.inf)) else None
 
+    def _load(self, seed: int | None) -> None:
+        self._env = self._suite.load(self.domain, self.task, task_kwargs={"random": seed})
+        if self.pixels is not None:
+            fast_visuals(self._env.physics)  # a new physics: before its first render
+
+    def _observe(self, ts: Any) -> np.ndarray:
+        if self.pixels is None:
+            return flatten_observation(ts.observation)
+        return render_chw(self._env.physics, self.pixels, self.camera_id)
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if seed is not None:
-            self._env = self._suite.load(self.domain, self.task, task_kwargs={"random": int(seed)})
+            self._load(int(seed))
         ts = self._env.reset()
-        return flatten_observation(ts.observation), {}
+        return self._observe(ts), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict]:
         a = np.asarray(action, dtype=np.float32).reshape(self.action_space.shape)
@@ -118,13 +164,14 @@ class DMCEnv(gym.Env):
                 truncated = not terminated
                 break
         assert ts is not None
-        return flatten_observation(ts.observation), reward, terminated, truncated, {}
+        return self._observe(ts), reward, terminated, truncated, {}
 
     def render(self) -> np.ndarray | None:
+        """A ``[H, W, 3]`` uint8 frame of ``render_size`` (for videos), or ``None`` without ``render_mode``."""
         if self.render_mode != "rgb_array":
             return None
         h, w = self.render_size
-        return self._env.physics.render(height=h, width=w, camera_id=0)
+        return self._env.physics.render(height=h, width=w, camera_id=self.camera_id)
 
     def close(self) -> None:
         self._env = None  # type: ignore[assignment]
