@@ -171,9 +171,9 @@ def test_a_diverging_run_stops_with_one_message_and_its_checkpoint_stays_loadabl
 def test_nonfinite_rollouts_reach_the_metrics_and_plan(runs):
     import csv
 
-    for name in ("pets", "tdmpc2"):
+    for name in ("pets", "tdmpc2", "muzero-ttt", "muzero-cartpole"):
         rows = list(csv.DictReader((runs[name][0] / "metrics.csv").open()))
-        assert "nonfinite" in rows[-1]
+        assert "nonfinite" in rows[-1] and any(r["nonfinite"] == "0" for r in rows), name
     code, text, record = _invoke(["plan", "--env", "Pendulum-v1", "--planner", "cem", "--episodes", "1",
                                   "--max-steps", "3", "--samples", "16", "--horizon", "4", "--no-compile"])
     assert code == 0, text

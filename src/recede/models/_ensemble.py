@@ -28,6 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from recede.models._noise import SeededNoise
 from recede.models._protocol import WorldModel
 
 __all__ = ["EnsembleModel", "FitReport", "PROPAGATIONS", "known_reward", "ObservationReward"]
@@ -117,7 +118,7 @@ def _check_settings(obs_dim: Any, action_dim: Any, members: Any, elites: Any, hi
     return elites
 
 
-class EnsembleModel(WorldModel):
+class EnsembleModel(SeededNoise, WorldModel):
     """A PETS probabilistic ensemble over vector observations (the state is the observation).
 
     Shapes: ``state [..., S]``, ``action [..., A]`` (leading dims broadcast); during imagination the
@@ -180,7 +181,7 @@ class EnsembleModel(WorldModel):
             object.__setattr__(self, "terminated", terminated_fn)
         object.__setattr__(self, "uncertainty", self._disagreement)
         self._propagate = {"ts_inf": self._ts_inf, "ts1": self._ts1, "expectation": self._expectation}[propagation]
-        self._generators: dict[torch.device, torch.Generator] = {}
+        self._init_noise()
         self._cache: tuple[Any, Any, torch.Tensor] | None = None
 
     def _build_parameters(self, max_logvar: float, min_logvar: float) -> None:
@@ -216,18 +217,6 @@ class EnsembleModel(WorldModel):
     def extra_repr(self) -> str:
         return (f"members={self.members}, elites={self.num_elites}, hidden={self.hidden}, layers={self.layers}, "
                 f"propagation={self.propagation!r}, learned_reward={self.learned_reward}")
-
-    def generator(self, device: torch.device | str = "cpu") -> torch.Generator:
-        """The generator of imagination noise on ``device`` (seeded from ``seed`` on first use)."""
-        device = torch.device(device)
-        if device not in self._generators:
-            self._generators[device] = torch.Generator(device=device).manual_seed(self.seed)
-        return self._generators[device]
-
-    def reseed(self, seed: int) -> None:
-        """Restart the imagination noise from ``seed`` (initial weights are not affected)."""
-        self.seed = int(seed)
-        self._generators.clear()
 
     # ------------------------------------------------------------------------------------ network
     def _bound(self, logvar: torch.Tensor) -> torch.Tensor:

@@ -26,6 +26,7 @@ from torch import nn
 
 from recede._shapes import check_positive, check_rank
 from recede.models._conv import IMAGE_SIZES, ConvDecoder, ConvEncoder, preprocess
+from recede.models._noise import SeededNoise
 from recede.models._protocol import WorldModel
 
 __all__ = ["RSSM", "RSSMConfig", "RSSMState", "RSSMLoss", "RSSM_SIZES", "gaussian_kl", "rssm_optimizer"]
@@ -155,7 +156,7 @@ def _stack(rows: list[tuple[torch.Tensor, ...]]) -> RSSMState:
     return RSSMState(*(torch.stack(x, dim=1) for x in zip(*rows, strict=True)))
 
 
-class RSSM(WorldModel):
+class RSSM(SeededNoise, WorldModel):
     """PlaNet's recurrent state-space model over frames ``[..., 3, S, S]`` (uint8, or floats already preprocessed).
 
     Every protocol method takes arbitrary leading batch dims (``[B]`` from the controller, ``[B, N, P]`` in
@@ -198,25 +199,13 @@ class RSSM(WorldModel):
                 width = c.reward_dim
             self._reward = nn.Sequential(*layers, nn.Linear(width, 1))
             self.decoder = ConvDecoder(D + Z, c.image_size, c.depth)
-        self._generators: dict[torch.device, torch.Generator] = {}
+        self._init_noise()
         self.to(device)
 
     # ------------------------------------------------------------------------------------ noise
     @property
     def device(self) -> torch.device:
         return self._in_z.weight.device
-
-    def generator(self, device: torch.device | str = "cpu") -> torch.Generator:
-        """The generator of the model's noise on ``device`` (seeded from ``seed`` on first use)."""
-        device = torch.device(device)
-        if device not in self._generators:
-            self._generators[device] = torch.Generator(device=device).manual_seed(self.seed)
-        return self._generators[device]
-
-    def reseed(self, seed: int) -> None:
-        """Restart the model's noise from ``seed`` (the weights are not affected)."""
-        self.seed = int(seed)
-        self._generators.clear()
 
     def _draw(self, mean: torch.Tensor, std: torch.Tensor, sample: bool,
               generator: torch.Generator | None) -> torch.Tensor:

@@ -253,11 +253,13 @@ class MuZero(Agent):
         t0 = self.train_seconds
         next_report = (self.env_steps // c.report_every + 1) * c.report_every
         stopped_by = None
+        nonfinite = 0  # the training search's non-finite model answers since the last report
         while self.env_steps < c.env_steps:
             if c.max_minutes is not None and self.train_seconds >= 60.0 * c.max_minutes:
                 stopped_by = "max_minutes"
                 break
             res = self.search(play.obs, play.legal, training=True)
+            nonfinite += int(res.nonfinite.sum())
             play.store(play.step(self._self_play_actions(res, play.moves_made()), res))
             self.env_steps += c.num_envs
             losses += self._learn_from_replay()
@@ -269,8 +271,8 @@ class MuZero(Agent):
                           "steps_per_s": self.env_steps / max(self.train_seconds, 1e-9)})
             if self.env_steps >= next_report or self.env_steps >= c.env_steps:
                 next_report = (self.env_steps // c.report_every + 1) * c.report_every
-                row = self._report(play.returns, play.lengths, losses)
-                play.returns, play.lengths, losses = [], [], []
+                row = self._report(play.returns, play.lengths, losses, nonfinite)
+                play.returns, play.lengths, losses, nonfinite = [], [], [], 0
                 if callback is not None:
                     callback({"event": "report", **row})
         play.close()
@@ -278,7 +280,7 @@ class MuZero(Agent):
         if reported is not None and reported.get("env_steps") == self.env_steps:
             row = dict(reported)  # nothing new since the last report (or a resumed run that was complete)
         else:
-            row = self._report(play.returns, play.lengths, losses)
+            row = self._report(play.returns, play.lengths, losses, nonfinite)
             if callback is not None:
                 callback({"event": "report", **row})
         if self.run is not None:
@@ -312,9 +314,10 @@ class MuZero(Agent):
                 self.last = info
         return losses
 
-    def _report(self, returns: list[float], lengths: list[int], losses: list[float]) -> dict[str, Any]:
+    def _report(self, returns: list[float], lengths: list[int], losses: list[float],
+                nonfinite: int = 0) -> dict[str, Any]:
         row: dict[str, Any] = {"env_steps": self.env_steps, "updates": self.updates, "games": self.games,
-                               "wall_s": round(self.train_seconds, 1),
+                               "wall_s": round(self.train_seconds, 1), "nonfinite": nonfinite,
                                "train_return": float(np.mean(returns)) if returns else float("nan"),
                                "train_length": float(np.mean(lengths)) if lengths else float("nan"),
                                "loss": float(np.mean(losses)) if losses else float("nan")}
