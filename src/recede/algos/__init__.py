@@ -36,3 +36,7 @@ from recede.algos.muzero import (  # noqa: E402
 
 __all__ += ["MuZero", "MuZeroConfig", "muzero_preset", "MUZERO_PRESETS", "muzero_loss", "n_step_targets",
             "play_vs_expert", "play_vs_minimax"]
+
+from recede.algos.planet import PLANET_PRESETS, PlaNet, PlaNetConfig, planet_preset  # noqa: E402
+
+__all__ += ["PlaNet", "PlaNetConfig", "planet_preset", "PLANET_PRESETS"]

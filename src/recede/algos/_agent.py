@@ -26,7 +26,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-__all__ = ["Agent", "EvalResult", "NonFiniteLossError", "check_finite_losses", "default_run_dir", "read_saved_agent"]
+__all__ = ["Agent", "EvalResult", "NonFiniteLossError", "check_finite_losses", "default_run_dir", "read_saved_agent",
+           "summary"]
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -143,39 +144,54 @@ class Agent(abc.ABC):
         the run's limit. ``callback(episode, t, return_so_far)`` is called after every step; ``act_kwargs``
         go to :meth:`act` (a recipe's own options, e.g. TD-MPC2's ``explore``).
         """
-        from recede.algos._video import save_gif
-
         if not isinstance(episodes, int) or episodes < 1:
             raise ValueError(f"episodes must be an int >= 1, got {episodes!r}")
-        env = self.make_env(render_mode="rgb_array" if video else None)
+        renders = video is not None and self.video_renders
+        env = self.make_env(render_mode="rgb_array" if renders else None)
         limit = min(max_steps or self.episode_limit, self.episode_limit)
-        returns, lengths, frames = [], [], []
+        returns, lengths, frames, seen, done_actions = [], [], [], [], []
         for ep in range(episodes):
             obs, info = env.reset(seed=seed + ep)
             self.reset(seed + ep)
             total, t, done = 0.0, 0, False
-            if video and ep == 0:
-                frames.append(env.render())
+            record = video is not None and ep == 0
+            if record:
+                frames.append(env.render() if renders else None)
+                seen.append(obs)
             while not done and t < limit:
-                obs, r, term, trunc, info = env.step(self.act(obs, action_mask=info.get("action_mask"), **act_kwargs))
+                action = self.act(obs, action_mask=info.get("action_mask"), **act_kwargs)
+                obs, r, term, trunc, info = env.step(action)
                 total, t, done = total + float(r), t + 1, bool(term or trunc)
-                if video and ep == 0:
-                    frames.append(env.render())
+                if record:
+                    frames.append(env.render() if renders else None)
+                    seen.append(obs)
+                    done_actions.append(action)
                 if callback is not None:
                     callback(ep, t, total)
             returns.append(total)
             lengths.append(t)
         repeat = int(getattr(env.unwrapped, "action_repeat", 1))
         out = None
-        if video:
+        if video is not None:
             shown = [f for f in frames if f is not None]
-            if not shown:
-                raise ValueError(f"--video: {self.env_name} renders no frames")
-            out = str(save_gif(video, shown, fps=env.metadata.get("render_fps", 30), stride=2 if len(shown) > 300
-                               else 1))
+            out = str(self._write_video(video, shown, seen, done_actions, fps=env.metadata.get("render_fps", 30)))
         env.close()
         self.reset()
         return EvalResult(tuple(returns), tuple(lengths), sum(lengths) * repeat, repeat, out)
+
+    #: :meth:`evaluate`'s video shows the env's rendered frames (``False``: the recipe draws its own from the
+    #: observations, see :meth:`_write_video`, and the env is built without a render mode)
+    video_renders: ClassVar[bool] = True
+
+    def _write_video(self, path: str | os.PathLike, frames: list[np.ndarray], observations: list[Any],
+                     actions: list[Any], *, fps: int) -> Path:
+        """Write the first evaluation episode's GIF: ``frames`` (``[H, W, 3]`` renders, when
+        ``video_renders``), ``observations`` (``T + 1``) and the executed ``actions`` (``T``)."""
+        from recede.algos._video import save_gif
+
+        if not frames:
+            raise ValueError(f"--video: {self.env_name} renders no frames")
+        return save_gif(path, frames, fps=fps, stride=2 if len(frames) > 300 else 1)
 
 
 def read_saved_agent(path: str | os.PathLike, algo: str) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -198,3 +214,15 @@ def default_run_dir(algo: str, env: str) -> str:
 
     safe = env.replace("/", "_").replace(":", "_")
     return str(Path("runs") / f"{algo}-{safe}-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """A run's metric rows (``kind="eval"`` rows are evaluations) -> episodes, final and best training return,
+    the last evaluation's return, env steps."""
+    train = [r for r in rows if r.get("kind") != "eval"]
+    evals = [r for r in rows if r.get("kind") == "eval"]
+    rets = [float(r["ret"]) for r in train]
+    return {"episodes": len(train), "final_return": rets[-1] if rets else math.nan,
+            "best_return": max(rets) if rets else math.nan,
+            "eval_return": float(evals[-1]["ret"]) if evals else math.nan,
+            "env_steps": int(rows[-1]["env_steps"]) if rows else 0}

@@ -96,6 +96,13 @@ class RunDir:
                     tb.add_scalar(k, v, x)
             tb.flush()
 
+    def log_image(self, tag: str, image: Any, *, step: int) -> None:
+        """Add ``image [H, W, 3]`` uint8 to TensorBoard (nothing without it)."""
+        if self._tb_enabled:
+            tb = self._writer()
+            tb.add_image(tag, image, step, dataformats="HWC")
+            tb.flush()
+
     def set_rows(self, rows: list[dict[str, Any]]) -> None:
         """Replace the metric rows (on resume: the rows the checkpoint vouches for)."""
         self.rows = [dict(r) for r in rows]

@@ -145,6 +145,15 @@ class MPC:
         return MPCResult(action=result.action, actions=result.actions, predicted_return=result.predicted_return,
                          nonfinite=result.nonfinite, state=self._state, plan=result)
 
+    def executed(self, action: Any) -> None:
+        """Record that ``action [B, A]`` (e.g. the plan's plus exploration noise) was executed instead of the
+        planned one: the next posterior update (``model.observe``) reads it."""
+        if self._action is None:
+            raise RuntimeError("MPC.executed: no step was planned since reset()")
+        a = torch.as_tensor(np.asarray(action) if not isinstance(action, torch.Tensor) else action,
+                            device=self.device, dtype=self._action.dtype).reshape(self._action.shape)
+        self._action = a
+
     def act(self, obs: Any) -> Any:
         """The action for ``obs``: ``[A]`` for one env, ``[B, A]`` for a batch; NumPy in, NumPy out."""
         x, batched, is_numpy = self._as_batch(obs)

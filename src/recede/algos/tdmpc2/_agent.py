@@ -26,7 +26,6 @@ with (see ``execute``).
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from collections.abc import Callable
@@ -37,7 +36,7 @@ import numpy as np
 import torch
 
 from recede._io import save_checkpoint
-from recede.algos._agent import Agent, check_finite_losses, read_saved_agent
+from recede.algos._agent import Agent, check_finite_losses, read_saved_agent, summary
 from recede.algos._run import open_run, optimizer_tensors, register_recipe, restore_optimizer
 from recede.algos.tdmpc2._config import TDMPC2Config, _make_env, heuristic_discount, tdmpc2_planner, tdmpc2_preset
 from recede.algos.tdmpc2._losses import RunningScale, policy_loss, tdmpc2_losses
@@ -429,15 +428,4 @@ def _load_run(path: str | os.PathLike, **kwargs: Any) -> TDMPC2:
 
 
 register_recipe("tdmpc2", _load_run)
-
-
-def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Final and best training return, last evaluation, env steps."""
-    train = [r for r in rows if r.get("kind") != "eval"]
-    evals = [r for r in rows if r.get("kind") == "eval"]
-    rets = [float(r["ret"]) for r in train]
-    return {"episodes": len(train), "final_return": rets[-1] if rets else math.nan,
-            "best_return": max(rets) if rets else math.nan,
-            "eval_return": float(evals[-1]["ret"]) if evals else math.nan,
-            "env_steps": int(rows[-1]["env_steps"]) if rows else 0}
 

@@ -1,0 +1,10 @@
+"""PlaNet (Hafner et al. 2019) as a recipe: settings and presets (``_config``), the agent and its data loop
+(``_agent``), and its picture of real, reconstructed and imagined frames (``_video``)."""
+
+from recede.algos.planet._agent import PlaNet
+from recede.algos.planet._config import PLANET_PRESETS, PlaNetConfig, planet_env, planet_planner, planet_preset
+from recede.algos.planet._trust import trust_horizon
+from recede.algos.planet._video import open_loop, triptych_frames, triptych_strip
+
+__all__ = ["PlaNet", "PlaNetConfig", "planet_preset", "PLANET_PRESETS", "planet_planner", "planet_env",
+           "open_loop", "triptych_frames", "triptych_strip", "trust_horizon"]
