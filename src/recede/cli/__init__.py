@@ -30,6 +30,10 @@ from recede.cli._train_tdmpc2 import tdmpc2 as _tdmpc2  # noqa: E402
 
 train.add_command(_tdmpc2)
 
+from recede.cli._train_planet import planet as _planet  # noqa: E402
+
+train.add_command(_planet)
+
 from recede.cli._muzero import play as _play  # noqa: E402
 
 cli.add_command(_play)

@@ -1,0 +1,195 @@
+"""PlaNet: settings, the data loop, persistence, acting without decoding, the picture, the CLI and learning."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from recede.algos import NonFiniteLossError, PlaNet, PlaNetConfig, load_agent, planet_preset
+from recede.algos.planet import trust_horizon
+from recede.cli import cli
+
+ENV = "pendulum-pixels"
+
+
+def _debug(**kw):
+    return planet_preset(ENV, "debug", **kw)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """A short debug run in memory: 2 seed episodes and 4 exploring MPC episodes (5 updates before each)."""
+    agent = PlaNet(config=_debug(steps=600, final_eval_episodes=0))
+    rows = agent.learn()
+    return agent, rows
+
+
+@pytest.mark.parametrize("change, name", [
+    (dict(batch_size=0), "batch_size"), (dict(precision="float16"), "precision"), (dict(size="huge"), "size"),
+    (dict(elites=64, samples=32), "elites"), (dict(explore_std=-0.1), "explore_std"),
+    (dict(horizon=2.5), "horizon"), (dict(warm_start="yes"), "warm_start"), (dict(max_episode_steps=0),
+                                                                               "max_episode_steps"),
+])
+def test_config_errors_name_the_setting(change, name):
+    with pytest.raises(ValueError, match=name):
+        _debug(**change)
+
+
+def test_presets_are_the_papers_and_the_cpus():
+    paper = planet_preset("dmc:cartpole-swingup", "paper")
+    assert (paper.image_size, paper.batch_size, paper.chunk_length, paper.samples, paper.horizon, paper.iterations,
+            paper.elites, paper.updates_per_episode, paper.precision) == (64, 50, 50, 1000, 12, 10, 100, 100,
+                                                                          "float32")
+    small = planet_preset("dmc:cartpole-swingup", "small")
+    assert small.image_size == 32 and small.steps == 50_000 and small.final_eval_episodes == 10
+    with pytest.raises(ValueError, match="preset"):
+        planet_preset(ENV, "huge")
+
+
+def test_debug_training_runs_its_loop_and_the_loss_falls(trained):
+    agent, rows = trained
+    kinds = [r["kind"] for r in rows]
+    assert kinds == ["seed", "seed", "mpc", "mpc", "mpc", "mpc"]
+    assert agent.env_steps == 600 and agent.updates == 20
+    mpc = [r for r in rows if r["kind"] == "mpc"]
+    assert mpc[-1]["loss"] < mpc[0]["loss"]
+    assert all(np.isfinite(r["plan_ms"]) and r["nonfinite"] == 0 for r in mpc)
+    assert {"image_loss", "reward_loss", "kl", "update_ms"} <= set(mpc[0])
+
+
+def test_act_decodes_no_frame_and_stays_in_bounds(trained, monkeypatch):
+    agent, _ = trained
+
+    def boom(*args, **kwargs):
+        raise AssertionError("a frame was decoded during act")
+
+    monkeypatch.setattr(type(agent.model), "decode", boom)
+    monkeypatch.setattr(agent.model.decoder, "forward", boom)
+    env = agent.make_env()
+    obs, _ = env.reset(seed=3)
+    agent.reset(3)
+    for _ in range(4):
+        for explore in (False, True):
+            a = agent.act(obs, explore=explore)
+            assert a.shape == (1,) and -2 <= a[0] <= 2
+        obs, *_ = env.step(a)
+
+
+def test_batch_act_gives_one_action_per_frame_and_rows_are_independent(trained):
+    agent, _ = trained
+    env = agent.make_env()
+    frames = np.stack([env.reset(seed=s)[0] for s in range(3)])
+    agent.reset(0)
+    out = agent.act(frames)
+    assert out.shape == (3, 1) and out.dtype == np.float32
+    other = frames.copy()
+    other[1] = env.reset(seed=99)[0]
+    agent.reset(0)
+    assert np.allclose(agent.act(other)[[0, 2]], out[[0, 2]], atol=1e-6)
+
+
+def test_save_load_acts_identically(trained, tmp_path):
+    agent, _ = trained
+    agent.save(tmp_path / "a")
+    again = PlaNet.load(tmp_path / "a")
+    env = agent.make_env()
+    obs, _ = env.reset(seed=5)
+    agent.reset(7)
+    again.reset(7)
+    for _ in range(3):
+        a, b = agent.act(obs), again.act(obs)
+        np.testing.assert_array_equal(a, b)
+        obs, *_ = env.step(a)
+
+
+def test_a_run_resumes_with_its_env_steps_and_rows(tmp_path):
+    run = tmp_path / "run"
+    first = PlaNet(config=_debug(steps=300, final_eval_episodes=0), run_dir=run, tensorboard=False)
+    first.learn()
+    first.close()
+    again = PlaNet(ENV, run_dir=run, resume=True, steps=500, tensorboard=False)
+    assert again.env_steps == 300 and again.updates == first.updates
+    rows = again.learn()
+    assert again.env_steps == 500 and [r["env_steps"] for r in rows] == [100, 200, 300, 400, 500]
+    assert json.loads((run / "config.json").read_text())["config"]["steps"] == 500
+    assert type(load_agent(run)) is PlaNet
+
+
+def test_a_nan_loss_stops_the_run_naming_the_loss_and_the_update(trained):
+    agent, _ = trained
+    copy = PlaNet(config=agent.config)  # the fixture's agent stays untouched
+    copy.buffer = agent.buffer
+    with torch.no_grad():
+        copy.model._reward[-1].bias.fill_(float("nan"))
+    with pytest.raises(NonFiniteLossError, match=r"PlaNet: the (loss|reward_loss) is nan at update 0"):
+        copy.update()
+
+
+def test_the_video_is_real_reconstructed_and_predicted_side_by_side(trained, tmp_path):
+    from PIL import Image
+
+    agent, _ = trained
+    res = agent.evaluate(1, video=tmp_path / "v.gif", max_steps=12)
+    im = Image.open(res.video)
+    s = im.size[1]
+    assert im.size[0] == 3 * s + 2 * (s // agent.config.image_size) and im.n_frames == 13
+
+
+def test_cli_train_eval_video_resume_and_refusal(tmp_path):
+    from PIL import Image
+
+    run, gif = tmp_path / "D", tmp_path / "D" / "v.gif"
+    train = ["train", "planet", "--preset", "debug", "--env", ENV, "--no-tensorboard", "--out", str(run)]
+    res = CliRunner().invoke(cli, [*train, "--steps", "300"])
+    assert res.exit_code == 0, res.output
+    record = json.loads(res.output.strip().splitlines()[-1])
+    assert record["env_steps"] == 300 and np.isfinite(record["eval_return"]) and record["algo"] == "planet"
+    res = CliRunner().invoke(cli, ["eval", str(run), "--episodes", "1", "--video", str(gif)])
+    assert res.exit_code == 0, res.output
+    im = Image.open(gif)
+    assert im.size[0] > 3 * im.size[1]  # three panels wide
+    res = CliRunner().invoke(cli, [*train, "--resume", "--steps", "400"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output.strip().splitlines()[-1])["env_steps"] == 400
+    res = CliRunner().invoke(cli, [*train, "--resume", "--samples", "64"])
+    assert res.exit_code == 2 and "--samples" in res.output and "saved" in res.output
+    res = CliRunner().invoke(cli, ["play", str(run)])
+    assert res.exit_code == 2 and "board game" in res.output
+
+
+def _random_episodes(env, n, seed):
+    rng = np.random.default_rng(seed)
+    obs, act, rew = [], [], []
+    for i in range(n):
+        o, _ = env.reset(seed=10_000 + seed + i)
+        os_, as_, rs, done = [o], [], [], False
+        while not done:
+            u = rng.uniform(env.action_space.low, env.action_space.high).astype(np.float32)
+            o, r, term, trunc, _ = env.step(u)
+            os_.append(o), as_.append(u), rs.append(r)
+            done = term or trunc
+        obs.append(np.stack(os_)), act.append(np.stack(as_)), rew.append(np.array(rs))
+    return np.stack(obs), np.stack(act), np.stack(rew)
+
+
+def test_planet_learns_the_pixel_pendulum_end_to_end():
+    """From 8 random episodes of frames, 500 updates: on 4 held-out episodes, the reward the prior predicts 1-3
+    steps open-loop from a 5-frame posterior beats the best constant guess (the training mean) by far (measured
+    ratios of mean squared errors on seeds 0, 1, 2: see tests/README or the commit; untrained: about 3)."""
+    torch.set_num_threads(1)
+    agent = PlaNet(config=_debug(seed=0, seed_episodes=8, steps=800, batch_size=16, chunk_length=16,
+                                 max_episode_steps=None, final_eval_episodes=0))
+    agent.learn()
+    obs, act, rew = _random_episodes(agent.make_env(), 4, seed=0)
+    constant = float(np.mean([e.reward.mean() for e in agent.buffer]))
+
+    def ratio():
+        tr = trust_horizon(agent.model, obs, act, rew, horizon=3, stride=5, constant=constant)
+        return float(np.mean(np.array(tr["mse"]) / np.array(tr["mse_constant"])))
+
+    assert ratio() > 1.5  # the criterion is not met by an untrained model
+    for _ in range(500):
+        agent.update()
+    assert ratio() < 0.6
