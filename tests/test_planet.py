@@ -7,11 +7,12 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from recede.algos import NonFiniteLossError, PlaNet, PlaNetConfig, load_agent, planet_preset
+from recede.algos import NonFiniteLossError, PlaNet, load_agent, planet_preset
 from recede.algos.planet import trust_horizon
 from recede.cli import cli
 
 ENV = "pendulum-pixels"
+torch.set_num_threads(1)  # small models: a second thread only stalls on a busy machine
 
 
 def _debug(**kw):
@@ -174,22 +175,29 @@ def _random_episodes(env, n, seed):
     return np.stack(obs), np.stack(act), np.stack(rew)
 
 
-def test_planet_learns_the_pixel_pendulum_end_to_end():
-    """From 8 random episodes of frames, 500 updates: on 4 held-out episodes, the reward the prior predicts 1-3
-    steps open-loop from a 5-frame posterior beats the best constant guess (the training mean) by far (measured
-    ratios of mean squared errors on seeds 0, 1, 2: see tests/README or the commit; untrained: about 3)."""
-    torch.set_num_threads(1)
-    agent = PlaNet(config=_debug(seed=0, seed_episodes=8, steps=800, batch_size=16, chunk_length=16,
+def _learning_ratios(seed):
+    """(untrained, trained) ratio of the MSE of the 1-3 step open-loop reward prediction to the constant guess's."""
+    agent = PlaNet(config=_debug(seed=seed, seed_episodes=8, steps=800, batch_size=16, chunk_length=16,
                                  max_episode_steps=None, final_eval_episodes=0))
     agent.learn()
-    obs, act, rew = _random_episodes(agent.make_env(), 4, seed=0)
+    obs, act, rew = _random_episodes(agent.make_env(), 4, seed=seed)
     constant = float(np.mean([e.reward.mean() for e in agent.buffer]))
 
     def ratio():
         tr = trust_horizon(agent.model, obs, act, rew, horizon=3, stride=5, constant=constant)
         return float(np.mean(np.array(tr["mse"]) / np.array(tr["mse_constant"])))
 
-    assert ratio() > 1.5  # the criterion is not met by an untrained model
+    before = ratio()
     for _ in range(500):
         agent.update()
-    assert ratio() < 0.6
+    return before, ratio()
+
+
+def test_planet_learns_the_pixel_pendulum_end_to_end():
+    """From 8 random episodes of 16 x 16 frames and 500 updates: on 4 held-out random episodes, the reward the
+    prior predicts 1-3 steps open-loop from a 5-frame posterior beats the best constant guess (the training
+    mean) by far. Ratios of mean squared errors measured (seed: untrained -> trained): 0: 3.15 -> 0.33,
+    1: 3.01 -> 0.38, 2: 3.14 -> 0.33 (held-out episodes drawn with the seed)."""
+    before, after = _learning_ratios(0)
+    assert before > 1.5  # an untrained model does not meet the criterion
+    assert after < 0.6

@@ -34,6 +34,8 @@ TRAIN = {
                    "--no-tensorboard"],
     "muzero-cartpole": ["train", "muzero", "--env", "CartPole-v1", "--preset", "debug", "--env-steps", "30",
                         "--no-tensorboard"],
+    "planet": ["train", "planet", "--env", "pendulum-pixels", "--preset", "debug", "--steps", "300",
+               "--no-tensorboard"],
 }
 
 
@@ -92,6 +94,7 @@ def test_play_a_board_game_run_and_bad_input_says_what_to_type(runs):
     ("pets", "--episodes", "3", "episodes"),
     ("tdmpc2", "--steps", "80", "env_steps"),
     ("muzero-cartpole", "--env-steps", "40", "env_steps"),
+    ("planet", "--steps", "400", "env_steps"),
 ])
 def test_resume_applies_a_budget_and_refuses_other_changes(runs, tmp_path, name, budget, value, key):
     import shutil
@@ -108,7 +111,8 @@ def test_resume_applies_a_budget_and_refuses_other_changes(runs, tmp_path, name,
     saved = json.loads((run / "config.json").read_text())["config"]
     assert saved[{"--episodes": "episodes", "--steps": "steps", "--env-steps": "env_steps"}[budget]] == int(value)
     # a setting that is not a budget is refused, naming the option, the saved value and the given one
-    bad = {"pets": ["--horizon", "7"], "tdmpc2": ["--horizon", "7"], "muzero-cartpole": ["--simulations", "7"]}[name]
+    bad = {"pets": ["--horizon", "7"], "tdmpc2": ["--horizon", "7"], "muzero-cartpole": ["--simulations", "7"],
+           "planet": ["--horizon", "7"]}[name]
     code, text, _ = _invoke([*TRAIN[name][:2], "--out", str(run), "--resume", *bad, "--no-tensorboard"])
     assert code == 2 and bad[0] in text and "7" in text and "saved" in text
     code, text, _ = _invoke([*TRAIN[name][:2], "--out", str(run), "--resume", "--seed", "3", "--no-tensorboard"])

@@ -1,0 +1,238 @@
+"""PlaNet from pixels on dm_control cartpole (issue 15 §4): learning curves, speed and the trust horizon.
+
+    python benchmarks/planet.py --task swingup --seed 0 --steps 50000 --preset small   # one seed (~1 h, 2 cores)
+    python benchmarks/planet.py --report        # table + PNG against the published pixel curves
+    python benchmarks/planet.py --speed         # ms per planning step and per update (small; --preset to change)
+    python benchmarks/planet.py --trust RUN_DIR # predicted vs real reward, k = 1..50 steps open-loop
+
+A run writes ``benchmarks/results/planet_<task>_s<N>.json`` (provenance, learning curve of noise-free
+evaluations, wall time, plan ms, update ms) and keeps its run directory in ``benchmarks/results/runs/``.
+The reference curves are ``/work/shared/reference-results/dmc_vision/METHOD_cartpole_TASK.csv``
+(danijar/dreamerv3's score files, 64 x 64 frames; PlaNet's own table is in that folder's README).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _provenance import provenance  # noqa: E402
+
+from recede._io import atomic_write_json  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+REFERENCE = Path("/work/shared/reference-results/dmc_vision")
+REFERENCE_METHODS = ("dreamerv3", "drqv2", "curl", "sac")
+TARGETS = {"swingup": 300.0, "balance": 600.0}  # issue 15 §4, at 50k env steps
+
+
+def run(task: str, seed: int, steps: int, preset: str, eval_every: int, eval_episodes: int) -> dict:
+    """Train one seed, evaluating noise-free every ``eval_every`` env steps; the result dict (also written)."""
+    from recede.algos import PlaNet, planet_preset
+
+    run_dir = RESULTS / "runs" / f"planet_{task}_s{seed}"
+    resume = (run_dir / "config.json").is_file()
+    config = planet_preset(f"dmc:cartpole-{task}", preset, seed=seed, steps=steps)
+    agent = PlaNet(config=None if resume else config, run_dir=run_dir, resume=resume, preset=preset,
+                   **({"steps": steps} if resume else {}))
+    start, curve = time.perf_counter(), []
+    for target in [*range(eval_every, steps, eval_every), steps]:
+        agent.learn(target)
+        if target < steps:
+            curve.append({"env_steps": agent.env_steps, "eval_return": agent.evaluate(eval_episodes,
+                                                                                     seed=2_000_000).mean_return})
+    wall = time.perf_counter() - start
+    rows = agent.metrics
+    final = [r for r in rows if r.get("kind") == "eval"][-1]
+    curve.append({"env_steps": int(final["env_steps"]), "eval_return": float(final["ret"])})
+    mpc = [r for r in rows if r.get("kind") == "mpc"]
+    agent.close()
+    res = {"task": task, "seed": seed, "steps": steps, "preset": preset, "config": agent.config.to_dict(),
+           "curve": curve, "final_eval_return": float(final["ret"]),
+           "final_eval_episodes": agent.config.final_eval_episodes,
+           "wall_s": round(wall, 1), "plan_ms": _median(mpc, "plan_ms"), "update_ms": _median(mpc, "update_ms"),
+           "run_dir": str(run_dir), "command": " ".join(sys.argv), "provenance": provenance()}
+    atomic_write_json(RESULTS / f"planet_{task}_s{seed}.json", res)
+    return res
+
+
+def _median(rows: list[dict], key: str) -> float | None:
+    vals = [float(r[key]) for r in rows if r.get(key) is not None and np.isfinite(float(r[key]))]
+    return round(float(np.median(vals)), 1) if vals else None
+
+
+def speed(preset: str, env: str, repeats: int) -> dict:
+    """Min over ``repeats`` of one planning step (float32 and bfloat16) and of one update, after the seed episodes."""
+    from recede.algos import PlaNet, planet_preset
+
+    out: dict = {"preset": preset, "env": env}
+    for precision in ("float32", "bfloat16"):
+        agent = PlaNet(config=planet_preset(env, preset, precision=precision, final_eval_episodes=0))
+        agent.learn(agent.config.seed_episodes * agent.episode_limit * agent.action_repeat)  # seed episodes only
+        frames = [e for e in agent.buffer.episodes[0].obs[:repeats + 1]]
+        agent.reset(0)
+        agent.act(frames[0])  # the first call builds the belief
+        times = []
+        for f in frames[1:]:
+            t0 = time.perf_counter()
+            agent.act(f)
+            times.append(time.perf_counter() - t0)
+        out[f"plan_ms_{precision}"] = round(1000 * min(times), 1)
+        if precision == "float32":
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                agent.update()
+                times.append(time.perf_counter() - t0)
+            out["update_ms"] = round(1000 * min(times), 1)
+    out.update(command=" ".join(sys.argv), provenance=provenance())
+    atomic_write_json(RESULTS / f"planet_speed_{preset}.json", out)
+    return out
+
+
+def _episodes(agent, n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` noise-free episodes of ``agent``: frames ``[n, T+1, 3, S, S]``, actions ``[n, T, A]``, rewards
+    ``[n, T]`` (cut to the shortest episode)."""
+    env = agent.make_env()
+    obs_all, act_all, rew_all = [], [], []
+    for i in range(n):
+        obs, _ = env.reset(seed=seed + i)
+        agent.reset(seed + i)
+        obs_l, act_l, rew_l, done = [obs], [], [], False
+        while not done and len(act_l) < agent.episode_limit:
+            a = agent.act(obs)
+            obs, r, term, trunc, _ = env.step(a)
+            obs_l.append(obs), act_l.append(a), rew_l.append(r)
+            done = term or trunc
+        obs_all.append(np.stack(obs_l)), act_all.append(np.stack(act_l)), rew_all.append(np.array(rew_l))
+    t = min(len(a) for a in act_all)
+    return (np.stack([o[:t + 1] for o in obs_all]), np.stack([a[:t] for a in act_all]),
+            np.stack([r[:t] for r in rew_all]))
+
+
+def trust(run_dir: str, episodes: int, horizon: int) -> dict:
+    """The trust horizon of a saved agent on ``episodes`` held-out episodes of its own (noise-free) policy."""
+    from recede.algos import load_agent
+    from recede.algos.planet import trust_horizon
+
+    agent = load_agent(run_dir)
+    obs, act, rew = _episodes(agent, episodes, seed=3_000_000)
+    constant = float(np.mean([e.reward.mean() for e in agent.buffer])) if len(agent.buffer) else None
+    res = trust_horizon(agent.model, obs, act, rew, horizon=horizon, constant=constant)
+    res.update(run_dir=run_dir, episodes=episodes, command=" ".join(sys.argv), provenance=provenance())
+    name = Path(run_dir).name
+    atomic_write_json(RESULTS / f"planet_trust_{name}.json", res)
+    _plot_trust(res, RESULTS / f"planet_trust_{name}.png")
+    return res
+
+
+def _plot_trust(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    ax[0].plot(res["k"], res["mse"], label="RSSM prior")
+    ax[0].plot(res["k"], res["mse_constant"], "--", label="constant (mean reward)")
+    ax[0].set(xlabel="steps open-loop k", ylabel="reward MSE", title="predicted vs real reward")
+    ax[0].legend()
+    ax[1].plot(res["k"], res["corr"])
+    ax[1].set(xlabel="steps open-loop k", ylabel="correlation", ylim=(-0.1, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _reference(method: str, task: str) -> tuple[np.ndarray, np.ndarray] | None:
+    path = REFERENCE / f"{method}_cartpole_{task}.csv"
+    if not path.is_file():
+        return None
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    steps = np.unique(data["step"])
+    return steps, np.array([data["reward"][data["step"] == s].mean() for s in steps])
+
+
+def report() -> None:
+    """Markdown table (mean ± std over seeds at the last step, beside the references at 50k) and a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    print("| task | seeds | env steps | PlaNet (recede, small) | target | " + " | ".join(
+        f"{m} @50k" for m in REFERENCE_METHODS) + " | wall s / seed | plan ms | update ms |")
+    print("|---" * (9 + len(REFERENCE_METHODS) - 1) + "|")
+    for ax, task in zip(axes, ("swingup", "balance"), strict=True):
+        runs = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / f"planet_{task}_s*.json")))]
+        for m in REFERENCE_METHODS:
+            ref = _reference(m, task)
+            if ref is not None:
+                keep = ref[0] <= max([r["steps"] for r in runs] + [100_000])
+                ax.plot(ref[0][keep], ref[1][keep], "--", lw=1, label=m)
+        for r in runs:
+            ax.plot([c["env_steps"] for c in r["curve"]], [c["eval_return"] for c in r["curve"]], "k-", lw=1.5,
+                    label=f"recede PlaNet s{r['seed']}")
+        ax.axhline(TARGETS[task], color="grey", lw=0.8)
+        ax.set(title=f"cartpole-{task} from pixels", xlabel="env steps", ylabel="eval return")
+        ax.legend(fontsize=7)
+        if runs:
+            finals = np.array([r["final_eval_return"] for r in runs])
+            refs = []
+            for m in REFERENCE_METHODS:
+                ref = _reference(m, task)
+                refs.append("—" if ref is None else f"{np.interp(50_000, *ref):.0f}")
+            print(f"| {task} | {len(runs)} | {runs[0]['steps']} | {finals.mean():.0f} ± {finals.std():.0f} | "
+                  f"{TARGETS[task]:.0f} | " + " | ".join(refs) +
+                  f" | {np.mean([r['wall_s'] for r in runs]):.0f} | {runs[0]['plan_ms']} | {runs[0]['update_ms']} |")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "planet_curves.png", dpi=110)
+    plt.close(fig)
+    print(f"\nfigure: {RESULTS / 'planet_curves.png'}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", choices=("swingup", "balance"), default="swingup")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=50_000, help="env steps")
+    p.add_argument("--preset", choices=("small", "paper", "debug"), default="small")
+    p.add_argument("--eval-every", type=int, default=10_000)
+    p.add_argument("--eval-episodes", type=int, default=5)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--report", action="store_true")
+    p.add_argument("--speed", action="store_true")
+    p.add_argument("--speed-env", default="dmc:cartpole-swingup")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--trust", metavar="RUN_DIR")
+    p.add_argument("--trust-episodes", type=int, default=5)
+    p.add_argument("--horizon", type=int, default=50)
+    p.add_argument("--results", default=None, help="Write results here instead of benchmarks/results (smoke tests).")
+    a = p.parse_args()
+    if a.results is not None:
+        global RESULTS
+        RESULTS = Path(a.results)
+    torch.set_num_threads(a.threads)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    if a.report:
+        return report()
+    if a.speed:
+        res = speed(a.preset, a.speed_env, a.repeats)
+    elif a.trust:
+        res = trust(a.trust, a.trust_episodes, a.horizon)
+    else:
+        res = run(a.task, a.seed, a.steps, a.preset, a.eval_every, a.eval_episodes)
+    print(json.dumps({k: v for k, v in res.items() if k not in ("provenance", "config")}))
+
+
+if __name__ == "__main__":
+    main()
