@@ -196,8 +196,8 @@ def _learning_ratios(seed):
 def test_planet_learns_the_pixel_pendulum_end_to_end():
     """From 8 random episodes of 16 x 16 frames and 500 updates: on 4 held-out random episodes, the reward the
     prior predicts 1-3 steps open-loop from a 5-frame posterior beats the best constant guess (the training
-    mean) by far. Ratios of mean squared errors measured (seed: untrained -> trained): 0: 3.15 -> 0.33,
-    1: 3.01 -> 0.38, 2: 3.14 -> 0.33 (held-out episodes drawn with the seed)."""
+    mean) by far. Ratios of mean squared errors measured with this protocol (seed: untrained -> trained):
+    0: 2.95 -> 0.30, 1: 2.72 -> 0.40, 2: 4.22 -> 0.33 (held-out episodes drawn with the seed)."""
     before, after = _learning_ratios(0)
     assert before > 1.5  # an untrained model does not meet the criterion
     assert after < 0.6
