@@ -54,8 +54,12 @@ class MPC:
     Args:
         model: the world model.
         planner: a shooting planner (``init``/``plan``/``shift``) whose bounds fit the environment.
-        discount, terminal_value, uncertainty_penalty, particles, compile, precision: the objective's settings
-            (:class:`~recede.objectives.Objective`).
+        discount: the objective's setting (:class:`~recede.objectives.Objective`), as are the next five.
+        terminal_value: the objective's setting.
+        uncertainty_penalty: the objective's setting.
+        particles: the objective's setting.
+        compile: the objective's setting.
+        precision: the objective's setting.
         obs_ndim: rank of one observation (1 for vectors, 3 for images).
         warm_start: start each step's search from the shifted last plan (``planner.shift``); ``False``
             starts every step afresh (``planner.init``), which can help a myopic planner that would

@@ -137,7 +137,8 @@ class EnsembleModel(SeededNoise, WorldModel):
         terminated_fn: known termination ``state -> [...]`` (bool or probability), or ``None``.
         learned_reward: learn the reward as an extra Gaussian output of every member.
         weight_decay: L2 per layer (a scalar or one value per layer, input to output; default PETS').
-        max_logvar, min_logvar: initial values of the learned soft bounds on the log-variance.
+        max_logvar: initial value of the learned soft upper bound on the log-variance.
+        min_logvar: initial value of the learned soft lower bound on the log-variance.
         bound_coef: weight of ``sum(max_logvar) - sum(min_logvar)`` in the loss.
         seed: seeds initialisation and the generator of imagination noise.
     """

@@ -73,7 +73,8 @@ class ShootingPlanner:
         horizon: ``H``, the length of the planned sequence.
         samples: ``N``, candidate sequences evaluated per iteration (and per problem).
         iterations: refinement iterations per planning step.
-        action_low, action_high: bounds, a scalar or ``[A]``; every returned action lies inside them.
+        action_low: lower bound, a scalar or ``[A]``; every returned action lies inside the bounds.
+        action_high: upper bound, a scalar or ``[A]``.
         action_dim: ``A``; needed only when both bounds are scalars and ``A > 1``.
         init_std: the spread a fresh warm start has, scalar or ``[A]``
             (default: a quarter of the bound range).

@@ -29,7 +29,9 @@ class CEM(ShootingPlanner):
     Samples are drawn from ``N(mean, std)`` and clipped to the bounds (a clipped normal: the spread
     does not narrow at the bounds, which fails swing-up tasks); the ``elites`` best refit the Gaussian.
 
-    Args (beyond :class:`ShootingPlanner`'s):
+    Takes :class:`ShootingPlanner`'s settings, and:
+
+    Args:
         elites: ``K``, how many best samples refit the Gaussian.
         momentum: ``α`` in [0, 1): ``new = α·old + (1 − α)·elite statistics`` (0: plain CEM).
         min_std: floor on the std, scalar or ``[A]`` (keeps a little exploration).

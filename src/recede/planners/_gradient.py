@@ -73,7 +73,9 @@ class GradientPlanner(ShootingPlanner):
     ``init_std`` noise) and each takes ``iterations`` projected Adam steps; the best sequence evaluated
     on the way is returned.
 
-    Args (beyond :class:`ShootingPlanner`'s):
+    Takes :class:`ShootingPlanner`'s settings, and:
+
+    Args:
         lr: Adam's learning rate on the actions themselves (action units); giving it opts out of
             ``relative_lr``.
         relative_lr: Adam's learning rate on actions measured in half-ranges of the bounds (default

@@ -59,17 +59,21 @@ class ICEMState:
 class ICEM(ShootingPlanner):
     """Improved CEM.
 
-    Args (beyond :class:`ShootingPlanner`'s):
+    Takes :class:`ShootingPlanner`'s settings, and:
+
+    Args:
         elites: ``K`` best samples that refit the Gaussian.
         noise_beta: colored-noise exponent ``β`` over time (0: white, 2–4: smooth, as in the paper).
         population_decay: ``γ``: iteration ``i`` draws ``max(samples·γ^-i, 2K)`` samples.
         keep_elites: fraction ``ξ`` of elites carried to the next iteration and (shifted) to the next step.
         momentum: ``α``: ``new = α·old + (1 − α)·elite statistics``.
         min_std: floor on the std.
-        scale_mixture, scale_range: as :class:`~recede.planners.CEM`'s: a fraction of the first
+        scale_mixture: as :class:`~recede.planners.CEM`'s (with ``scale_range``): a fraction of the first
             iteration's samples drawn at stds scaled down to ``1 / scale_range`` (0, the default: none;
             0.1 took iCEM on the ±100 linear-quadratic problem from 2.9× to 1.16× the optimum and
             benchmarks/README §2's Pendulum-v1 H 20 figure from −363.7 to −364.9).
+        scale_range: as :class:`~recede.planners.CEM`'s: the smallest factor of the mixture is
+            ``1 / scale_range``.
 
     The shifted mean is evaluated as a candidate in the last iteration; the best sequence evaluated is
     returned (its return is exact).

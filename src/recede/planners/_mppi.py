@@ -60,7 +60,9 @@ def normalized_mppi_weights(returns: torch.Tensor, temperature: float) -> torch.
 class MPPI(ShootingPlanner):
     """MPPI over action sequences: a return-weighted average of Gaussian perturbations of the mean.
 
-    Args (beyond :class:`ShootingPlanner`'s):
+    Takes :class:`ShootingPlanner`'s settings, and:
+
+    Args:
         temperature: Williams' ``λ > 0`` in the units of the return (default 1 when ``relative_temperature`` is
             not given): weights ``∝ exp(R / λ)``, lower is greedier (TD-MPC2's ``temperature`` multiplies the
             returns instead: ours is ``1 /`` theirs).
@@ -73,7 +75,8 @@ class MPPI(ShootingPlanner):
             It is the warm start's std; with ``update_std`` the std is refit each iteration.
         elites: weight only the ``K`` best samples (TD-MPC's variant); ``None`` weights all of them.
         update_std: refit the std to the weighted samples each iteration (TD-MPC); else ``σ`` is fixed.
-        std_min, std_max: clamp on the refit std (TD-MPC2: 0.05 and 2).
+        std_min: lower clamp on the refit std (TD-MPC2: 0.05).
+        std_max: upper clamp on the refit std (TD-MPC2: 2).
         policy_samples: how many of the ``samples`` candidates come from rolling the model's policy prior
             (the objective's ``propose``); they are drawn once per step and re-evaluated each iteration.
         execute: what the plan's ``action``/``actions`` are: ``"mean"``, the weighted mean (MPPI), or

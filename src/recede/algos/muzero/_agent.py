@@ -119,7 +119,8 @@ class MuZero(Agent):
         Args:
             legal: ``[B, A]`` bool, True where a move is legal (None: all).
             training: the self-play search (root noise, sampled action) instead of the evaluation one.
-            simulations, seed: a one-off evaluation search with these settings.
+            simulations: a one-off evaluation search with this many simulations.
+            seed: a one-off evaluation search with this seed.
         """
         obs_t = torch.as_tensor(np.asarray(obs, np.float32))
         if obs_t.dim() == len(self.obs_shape):

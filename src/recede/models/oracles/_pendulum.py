@@ -29,7 +29,11 @@ class PendulumModel(OracleModel):
 
     Args:
         g: gravity (Gymnasium's ``Pendulum-v1`` default is 10.0; pass the same ``g`` to both).
-        m, l, dt, max_speed, max_torque: Gymnasium's constants.
+        m: Gymnasium's constant (the mass).
+        l: Gymnasium's constant (the length).
+        dt: Gymnasium's constant (the time step).
+        max_speed: Gymnasium's constant.
+        max_torque: Gymnasium's constant.
     """
 
     state_dim = 2

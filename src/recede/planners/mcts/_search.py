@@ -662,7 +662,8 @@ class GumbelMuZeroSearch(_Search):
         num_simulations: simulations per search.
         max_considered_actions: ``k`` of Gumbel-top-k.
         gumbel_scale: scale of the root's Gumbel noise (0: deterministic, e.g. for evaluation).
-        value_scale, maxvisit_init: the σ transform's constants.
+        value_scale: a constant of the σ transform.
+        maxvisit_init: a constant of the σ transform.
         rescale_values: rescale the completed Q to [0, 1] among a node's actions before σ.
         use_mixed_value: complete unvisited Q with the mixed value (else with the node's value).
         batched_rounds: evaluate each sequential-halving round in one model call (see above).
