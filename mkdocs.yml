@@ -26,7 +26,7 @@ nav:
       - PETS: recipes/pets.md
       - TD-MPC2: recipes/tdmpc2.md
       - MuZero: recipes/muzero.md
-      - PlaNet (in progress): recipes/planet.md
+      - PlaNet: recipes/planet.md
   - Claims: claims.md
   - Benchmarks: benchmarks.md
   - API reference:

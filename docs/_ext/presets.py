@@ -1,6 +1,6 @@
 """An MkDocs hook for the docs build: the recipe pages' preset tables, read from the code when the site is built.
 
-A page writes ``<!-- presets: pets -->`` (or ``tdmpc2``, ``muzero``) on a line of its own; the hook replaces it
+A page writes ``<!-- presets: pets -->`` (or ``tdmpc2``, ``muzero``, ``planet``) on a line of its own; the hook replaces it
 with a Markdown table of the main settings of every preset, resolved through the recipe's own preset function
 (``pets_preset``, ``tdmpc2_preset``, ``muzero_preset``), so the tables cannot drift from the code.
 """
@@ -67,7 +67,17 @@ def _muzero() -> str:
     return _table(columns, fields)
 
 
-_TABLES = {"pets": _pets, "tdmpc2": _tdmpc2, "muzero": _muzero}
+def _planet() -> str:
+    from recede.algos import PLANET_PRESETS, planet_preset
+
+    columns = [(f"`{name}`", planet_preset("dmc:cartpole-swingup", name)) for name in PLANET_PRESETS]
+    fields = ["size", "steps", "seed_episodes", "updates_per_episode", "batch_size", "chunk_length", "lr",
+              "free_nats", "horizon", "samples", "iterations", "elites", "warm_start", "sample_prior",
+              "explore_std", "precision", "final_eval_episodes"]
+    return _table(columns, fields)
+
+
+_TABLES = {"pets": _pets, "tdmpc2": _tdmpc2, "muzero": _muzero, "planet": _planet}
 
 
 def on_page_markdown(markdown: str, **kwargs: Any) -> str:
