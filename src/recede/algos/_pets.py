@@ -16,15 +16,14 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
-from recede._io import save_checkpoint
-from recede.algos._agent import Agent, NonFiniteLossError, read_saved_agent
+from recede.algos._agent import NonFiniteLossError
 from recede.algos._config import RecipeConfig
-from recede.algos._run import open_run, register_recipe
+from recede.algos._online import OnlineAgent
+from recede.algos._run import register_recipe
 from recede.control import MPC
 from recede.data import ReplayBuffer
 from recede.envs import make as make_env
@@ -153,7 +152,7 @@ def _env_name(env: Any) -> str:
     return _ENV_ALIASES.get(name, name)
 
 
-class PETS(Agent):
+class PETS(OnlineAgent):
     """The PETS agent and its training loop (SB3-like: ``PETS(env).learn(episodes=10)``).
 
     Args:
@@ -166,6 +165,7 @@ class PETS(Agent):
     """
 
     algo = "pets"
+    config_cls = PETSConfig
 
     def __init__(
         self,
@@ -180,15 +180,10 @@ class PETS(Agent):
     ) -> None:
         self.env = None if env is None or isinstance(env, str) else env
         env_name = env if env is None or isinstance(env, str) else _env_name(env)
-        if env_name is not None:
-            overrides = {"env": env_name, **overrides}
-        if config is None and not resume:
-            if env_name is None:
-                raise ValueError("PETS: pass the task (a recede.envs name or env) or a config")
-            config = pets_preset(env_name)
-        self.run, config = open_run(run_dir, algo=self.algo, config_cls=PETSConfig, config=config, changes=overrides,
-                                    resume=resume, tensorboard=tensorboard, preset=preset)
-        self.config = config
+        self.config = config = self._open_run(env_name, config, overrides, preset_fn=pets_preset,
+                                              missing="PETS: pass the task (a recede.envs name or env) or a config",
+                                              run_dir=run_dir, resume=resume, tensorboard=tensorboard,
+                                              preset=preset)
         env_name = config.env
         if self.env is None:
             self.env = self.make_env()
@@ -207,14 +202,8 @@ class PETS(Agent):
         self.buffer = ReplayBuffer(None if self.run is None else self.run.replay_dir)
         self.fitted_on = 0  # transitions the model was last fitted on
         self.nonfinite = 0  # rollouts with a non-finite return in every search so far
-        self._rows: list[dict[str, Any]] = []
         self.last_fit: dict[str, Any] = {}
-        if self.run is not None:
-            if resume:
-                self._restore_run()
-            else:
-                self.run.write_config({"algo": "pets", "env": env_name, "config": c.to_dict()})
-        self.reset()
+        self._start_run(resume, {"algo": "pets", "env": env_name, "config": c.to_dict()})
 
     # ------------------------------------------------------------------------------------ pieces
     def _build_model(self) -> EnsembleModel:
@@ -253,11 +242,6 @@ class PETS(Agent):
         self.nonfinite += int(result.nonfinite.sum())
         action = result.action if np.ndim(obs) == 2 else result.action[0]
         return action.cpu().numpy().astype(np.float32)
-
-    @property
-    def episodes_done(self) -> int:
-        """Complete episodes collected (an interrupted episode's data is kept but not counted)."""
-        return sum(1 for e in self.buffer if not e.info.get("interrupted"))
 
     @property
     def env_steps(self) -> int:
@@ -307,20 +291,13 @@ class PETS(Agent):
                     callback({"event": "fit", "episode": index, **fit})
             row = self._episode(index, kind, limit, callback)
             row.update({k: v for k, v in (fit or {}).items() if k != "elites"})
+            self._log(row, step=index)
             if self.run is not None:
-                self.run.log(row, step=index)
                 self._checkpoint()
                 self._plot()
-            else:
-                self._rows.append(row)
             if callback is not None:
                 callback({"event": "episode", **row})
         return self.metrics
-
-    @property
-    def metrics(self) -> list[dict[str, Any]]:
-        """One row per episode: return, length, env steps, model loss, wall times."""
-        return list(self.run.rows) if self.run is not None else list(self._rows)
 
     def _episode(self, index: int, kind: str, limit: int, callback: Callable | None) -> dict[str, Any]:
         c = self.config
@@ -360,20 +337,16 @@ class PETS(Agent):
                 "fitted_on": self.fitted_on, "episodes_done": self.episodes_done, "env_steps": self.env_steps,
                 "last_fit": self.last_fit}
 
-    def _checkpoint(self) -> None:
-        assert self.run is not None
-        self.run.save_checkpoint(self.model.state_dict(), self._state())
+    def _tensors_and_state(self, with_optim: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+        return self.model.state_dict(), self._state()  # the fit starts afresh each episode: no optimiser state
 
-    def _restore_run(self) -> None:
-        assert self.run is not None
-        rows: list[dict[str, Any]] = []
-        if self.run.has_checkpoint():
-            tensors, state = self.run.load_checkpoint()
-            self.model.load_state_dict(tensors)
-            self.fitted_on = int(state.get("fitted_on", 0))
-            self.last_fit = dict(state.get("last_fit", {}))
-            rows = list(state.get("metrics_rows", []))
-        # Episodes stored after the last checkpoint (a kill in between) get their rows back from the data.
+    def _load_tensors(self, tensors: dict[str, Any], state: dict[str, Any], with_optim: bool) -> None:
+        self.model.load_state_dict(tensors)
+        self.fitted_on = int(state.get("fitted_on", 0))
+        self.last_fit = dict(state.get("last_fit", {}))
+
+    def _resumed_rows(self, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """Episodes stored after the last checkpoint (a kill in between) get their rows back from the data."""
         complete = [e for e in self.buffer if not e.info.get("interrupted")]
         steps = 0
         by_index = {int(r["episode"]): r for r in rows}
@@ -386,11 +359,7 @@ class PETS(Agent):
             rebuilt.append(by_index.get(i, dict(episode=i, kind=e.info.get("kind", "?"), ret=e.total_reward,
                                                 length=len(e), env_steps=steps)))
         assert len(rebuilt) == len(complete)
-        self.run.set_rows(rebuilt)
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the agent (ensemble weights as safetensors, settings as JSON) to folder ``path``."""
-        return save_checkpoint(path, self.model.state_dict(), self._state())
+        return rebuilt
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, env: Any = None) -> PETS:
@@ -399,14 +368,7 @@ class PETS(Agent):
         The agent plans exactly as the saved one did after ``reset()``. ``env`` defaults to a fresh
         ``recede.envs.make`` of the saved task.
         """
-        tensors, state = read_saved_agent(path, cls.algo)
-        config = PETSConfig.from_dict(state["config"])
-        agent = cls(env if env is not None else config.env, config=config)
-        agent.model.load_state_dict(tensors)
-        agent.fitted_on = int(state.get("fitted_on", 0))
-        agent.last_fit = dict(state.get("last_fit", {}))
-        agent.reset()
-        return agent
+        return cls._load_saved(path, env=env)
 
 
 def _load_run(path: str | os.PathLike, **kwargs: Any) -> PETS:

@@ -1,9 +1,12 @@
-"""What every command shares: the closing JSON line, progress bars, and torch's thread setting."""
+"""What every command shares: the closing JSON line, progress bars, torch's thread setting, and the plumbing of
+``recede train RECIPE`` (its common options, opening the run, training under a progress bar)."""
 
 from __future__ import annotations
 
 import json
 import sys
+import time
+from collections.abc import Callable
 from typing import Any
 
 import click
@@ -13,7 +16,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from recede._io import json_safe
 
 __all__ = ["emit_json", "progress", "set_threads", "set_option", "recipe_changes", "open_agent", "train_guarded",
-           "THREADS_HELP"]
+           "THREADS_HELP", "run_options", "steps_option", "require_out", "check_env_device", "run_target",
+           "train_for_steps", "steps_record"]
 
 
 def emit_json(record: dict[str, Any]) -> None:
@@ -46,6 +50,56 @@ def set_option(f: Any) -> Any:
     return click.option("--set", "set_", metavar="NAME=VALUE", multiple=True,
                         help="Any other setting of the recipe's config, repeatable: --set lr=1e-3 (values read "
                              "as JSON, else text).")(f)
+
+
+def run_options(algo: str, *, resume_help: str = "Continue the run in --out (after a crash or kill, or to extend "
+                                                    "it).") -> Callable[[Any], Any]:
+    """The ``--out``, ``--resume`` and ``--seed`` options of ``recede train ALGO``, in that order."""
+    options = [click.option("--out", type=click.Path(file_okay=False), default=None,
+                            help=f"Run directory (default runs/{algo}-ENV-TIME)."),
+               click.option("--resume", is_flag=True, help=resume_help),
+               click.option("--seed", default=None, type=int, help="Default 0.")]
+
+    def decorate(f: Any) -> Any:
+        for option in reversed(options):
+            f = option(f)
+        return f
+
+    return decorate
+
+
+def steps_option(f: Any) -> Any:
+    """The ``--steps`` budget of a recipe trained for a number of environment steps."""
+    return click.option("--steps", type=click.IntRange(min=1), default=None,
+                        help="Environment steps in total (agent steps x action repeat). Default: the preset's; on "
+                             "--resume: extends the run.")(f)
+
+
+def require_out(resume: bool, out: str | None) -> None:
+    """``--resume`` continues the run named by ``--out``: a usage error without one."""
+    if resume and out is None:
+        raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
+
+
+def check_env_device(env: str | None, device: str) -> None:
+    """Usage errors for an ``--env`` that ``recede.envs`` does not know and a ``--device cuda`` without CUDA."""
+    from recede.envs import names
+
+    if env is not None and env not in names():
+        raise click.UsageError(f"--env: unknown environment {env!r}; valid: {', '.join(names())}")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise click.UsageError(f"--device {device}: CUDA is not available on this machine; use --device cpu")
+
+
+def run_target(algo: str, env: str | None, out: str | None, *, resume: bool, default_env: str
+               ) -> tuple[str | None, str]:
+    """``(env, out)`` of a run: a new one trains ``default_env`` unless told otherwise (a resumed one keeps its
+    own, ``None`` here); ``out`` defaults to ``runs/ALGO-ENV-TIME``."""
+    from recede.algos._agent import default_run_dir
+
+    if not resume:
+        env = env or default_env
+    return env, out or default_run_dir(algo, env or "run")
 
 
 def recipe_changes(options: dict[str, Any], pairs: tuple[str, ...], *, flags: dict[str, str]) -> dict[str, Any]:
@@ -101,3 +155,47 @@ def train_guarded(agent: Any, learn: Any) -> Any:
         raise click.ClickException(f"{e}{where}") from None
     finally:
         agent.close()
+
+
+# ------------------------------------------------------------------------------------ step-budget recipes
+def train_for_steps(agent: Any, label: str, show: Callable[[Any, Any, dict[str, Any], float | None], None]
+                    ) -> tuple[list[dict[str, Any]], float, int]:
+    """Train ``agent`` to its config's ``steps`` env steps under a progress bar: ``(rows, wall s, env steps done)``.
+
+    The bar follows the final evaluation itself; ``show(bar, task, event, sps)`` shows the recipe's other
+    events (``sps``: env steps per second of this command, on ``"step"`` events; else ``None``).
+    """
+    c = agent.config
+    start, start_steps = time.perf_counter(), agent.env_steps
+    eval_total = [0]
+    with progress() as bar:
+        task = bar.add_task(f"{label} {c.env}", total=c.steps, completed=agent.env_steps, info="")
+
+        def callback(e: dict[str, Any]) -> None:
+            if e["event"] == "final_eval_start":
+                eval_total[0] = e["episodes"] * e["limit"]
+                bar.update(task, description=f"final evaluation, {e['episodes']} episodes", total=eval_total[0],
+                           completed=0)
+            elif e["event"] == "eval_step":
+                bar.update(task, completed=e["episode"] * eval_total[0] // max(c.final_eval_episodes, 1) + e["t"],
+                           info=f"episode {e['episode'] + 1}: return {e['return']:7.1f}")
+            else:
+                sps = ((e["env_steps"] - start_steps) / max(time.perf_counter() - start, 1e-9)
+                       if e["event"] == "step" else None)
+                show(bar, task, e, sps)
+
+        rows = train_guarded(agent, lambda: agent.learn(c.steps, callback=callback))
+    return rows, time.perf_counter() - start, agent.env_steps - start_steps
+
+
+def steps_record(command: str, agent: Any, out: str, rows: list[dict[str, Any]], wall: float, done: int, *,
+                 resume: bool, **settings: Any) -> dict[str, Any]:
+    """The closing JSON record of a step-budget recipe's ``recede train`` (``settings`` go after ``size``)."""
+    from recede.algos._agent import summary
+
+    c = agent.config
+    return {"command": command, "algo": agent.algo, "env": c.env, "run_dir": out, **summary(rows),
+            "wall_s": round(wall, 1), "env_steps_per_s": round(done / wall, 2) if wall > 0 else None,
+            "updates": agent.updates, "eval_episodes": c.final_eval_episodes, "action_repeat": agent.action_repeat,
+            "nonfinite": int(sum(int(r.get("nonfinite", 0) or 0) for r in rows)), "seed": c.seed, "size": c.size,
+            **settings, "device": str(agent.device), "resumed": resume}

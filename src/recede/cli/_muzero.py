@@ -13,6 +13,9 @@ from recede.cli._common import (
     open_agent,
     progress,
     recipe_changes,
+    require_out,
+    run_options,
+    run_target,
     set_option,
     set_threads,
     train_guarded,
@@ -33,14 +36,11 @@ def run_muzero(*, env: str | None, out: str | None, resume: bool, seed: int | No
                num_envs: int | None = None, prioritized: bool = False, threads: int | None = 1,
                settings: tuple[str, ...] = (), tensorboard: bool = True) -> dict[str, Any]:
     from recede.algos import MuZero, muzero_preset
-    from recede.algos._agent import default_run_dir
 
     set_threads(threads)
     given = recipe_changes(dict(env_steps=env_steps, max_minutes=minutes, num_simulations=simulations,
                                 num_envs=num_envs, prioritized=prioritized or None, seed=seed), settings, flags=_FLAGS)
-    if not resume:
-        env = env or "tictactoe"
-    out = out or default_run_dir("muzero", env or "run")
+    env, out = run_target("muzero", env, out, resume=resume, default_env="tictactoe")
     agent = open_agent(MuZero, muzero_preset, env=env, preset=preset, default_preset="default", out=out,
                        resume=resume, given=given, flags=_FLAGS, tensorboard=tensorboard)
     c = agent.config
@@ -72,10 +72,7 @@ def run_muzero(*, env: str | None, out: str | None, resume: bool, seed: int | No
 @click.command("muzero")
 @click.option("--env", "env_name", default=None, type=click.Choice(_ENVS),
               help="The task (default tictactoe; a resumed run keeps its own).")
-@click.option("--out", type=click.Path(file_okay=False), default=None,
-              help="Run directory (default runs/muzero-ENV-TIME).")
-@click.option("--resume", is_flag=True, help="Continue the run in --out (after a crash or kill).")
-@click.option("--seed", default=None, type=int, help="Default 0.")
+@run_options("muzero", resume_help="Continue the run in --out (after a crash or kill).")
 @click.option("--preset", default=None, type=click.Choice(["default", "debug"]), help="Default: default.")
 @click.option("--env-steps", type=click.IntRange(min=1), default=None,
               help="Environment steps in total (the preset's budget; on --resume: extends the run).")
@@ -91,8 +88,7 @@ def muzero(env_name: str | None, out: str | None, resume: bool, seed: int | None
            env_steps: int | None, minutes: float | None, simulations: int | None, num_envs: int | None,
            prioritized: bool, threads: int, set_: tuple[str, ...], no_tensorboard: bool) -> None:
     """MuZero: a learned model searched by batched (Gumbel) MCTS, trained in self-play."""
-    if resume and out is None:
-        raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
+    require_out(resume, out)
     run_muzero(env=env_name, out=out, resume=resume, seed=seed, preset=preset, env_steps=env_steps, minutes=minutes,
                simulations=simulations, num_envs=num_envs, prioritized=prioritized, threads=threads, settings=set_,
                tensorboard=not no_tensorboard)

@@ -18,6 +18,9 @@ from recede.cli._common import (
     open_agent,
     progress,
     recipe_changes,
+    require_out,
+    run_options,
+    run_target,
     set_option,
     set_threads,
     train_guarded,
@@ -42,7 +45,6 @@ def run_pets(*, env: str | None, episodes: int | None, out: str | None, resume: 
              uncertainty_penalty: float | None = None, learned_reward: bool = False, threads: int | None = 1,
              settings: tuple[str, ...] = (), tensorboard: bool = True) -> dict[str, Any]:
     from recede.algos import PETS, pets_preset
-    from recede.algos._agent import default_run_dir
     from recede.algos._pets import summary
 
     set_threads(threads)
@@ -50,9 +52,7 @@ def run_pets(*, env: str | None, episodes: int | None, out: str | None, resume: 
                                 particles=particles, horizon=horizon, samples=samples,
                                 uncertainty_penalty=uncertainty_penalty, learned_reward=learned_reward or None),
                            settings, flags=_PETS_FLAGS)
-    if not resume:
-        env = env or "cartpole-swingup"
-    out = out or default_run_dir("pets", env or "run")
+    env, out = run_target("pets", env, out, resume=resume, default_env="cartpole-swingup")
     agent = open_agent(PETS, pets_preset, env=env, preset=preset, default_preset="default", out=out, resume=resume,
                        given=given, flags=_PETS_FLAGS, tensorboard=tensorboard)
     c = agent.config
@@ -111,10 +111,7 @@ def train(ctx: click.Context) -> None:
               help="The task (default cartpole-swingup; a resumed run keeps its own).")
 @click.option("--episodes", default=None, type=click.IntRange(min=1),
               help="Episodes in total, random seed episodes included (default 10; on --resume: extends the run).")
-@click.option("--out", type=click.Path(file_okay=False), default=None,
-              help="Run directory (default runs/pets-ENV-TIME).")
-@click.option("--resume", is_flag=True, help="Continue the run in --out (after a crash or kill, or to extend it).")
-@click.option("--seed", default=None, type=int, help="Default 0.")
+@run_options("pets")
 @click.option("--preset", default=None, type=click.Choice(["default", "debug"]), help="Default: default.")
 @click.option("--planner", type=click.Choice(["cem", "icem"]), default=None, help="Default: the preset's (icem).")
 @click.option("--propagation", type=click.Choice(["ts_inf", "ts1", "expectation"]), default=None)
@@ -131,8 +128,7 @@ def pets(env_name: str | None, episodes: int | None, out: str | None, resume: bo
          horizon: int | None, samples: int | None, uncertainty_penalty: float | None, learned_reward: bool,
          threads: int, set_: tuple[str, ...], no_tensorboard: bool) -> None:
     """PETS: a probabilistic ensemble, particles, and CEM/iCEM through it."""
-    if resume and out is None:
-        raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
+    require_out(resume, out)
     run_pets(env=env_name, episodes=episodes, out=out, resume=resume, seed=seed, preset=preset, planner=planner,
              propagation=propagation, particles=particles, horizon=horizon, samples=samples,
              uncertainty_penalty=uncertainty_penalty, learned_reward=learned_reward, threads=threads,

@@ -2,20 +2,24 @@
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import click
 
 from recede.cli._common import (
     THREADS_HELP,
+    check_env_device,
     emit_json,
     open_agent,
-    progress,
     recipe_changes,
+    require_out,
+    run_options,
+    run_target,
     set_option,
     set_threads,
-    train_guarded,
+    steps_option,
+    steps_record,
+    train_for_steps,
 )
 
 __all__ = ["tdmpc2", "run_tdmpc2"]
@@ -32,85 +36,53 @@ def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: b
                seed_steps: int | None = None, samples: int | None = None, horizon: int | None = None,
                execute: str | None = None, tau: float | None = None, action_repeat: int | None = None,
                settings: tuple[str, ...] = (), tensorboard: bool = True) -> dict[str, Any]:
-    import torch
-
     from recede.algos import TDMPC2, tdmpc2_preset
-    from recede.algos._agent import default_run_dir
-    from recede.algos.tdmpc2 import summary
-    from recede.envs import names
 
     set_threads(threads)
-    if env is not None and env not in names():
-        raise click.UsageError(f"--env: unknown environment {env!r}; valid: {', '.join(names())}")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise click.UsageError(f"--device {device}: CUDA is not available on this machine; use --device cpu")
+    check_env_device(env, device)
     given = recipe_changes(dict(steps=steps, seed=seed, size=size, eval_every=eval_every, eval_episodes=eval_episodes,
                                 seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
                                 action_repeat=action_repeat, compile=compile or None), settings, flags=_FLAGS)
-    if not resume:
-        env = env or "dmc:cartpole-balance"
-    out = out or default_run_dir("tdmpc2", env or "run")
+    env, out = run_target("tdmpc2", env, out, resume=resume, default_env="dmc:cartpole-balance")
     agent = open_agent(TDMPC2, tdmpc2_preset, env=env, preset=preset, default_preset="small", out=out,
                        resume=resume, given=given, flags=_FLAGS, tensorboard=tensorboard, device=device)
-    c = agent.config
-    env = c.env
-    total = c.steps
-    start = time.perf_counter()
-    start_steps = agent.env_steps
-    live: dict[str, Any] = {"last": float("nan"), "loss": float("nan"), "eval": float("nan")}
-    with progress() as bar:
-        task = bar.add_task(f"TD-MPC2 {env}", total=total, completed=agent.env_steps, info="")
-
-        def callback(e: dict[str, Any]) -> None:
-            if e["event"] == "step":
-                sps = (e["env_steps"] - start_steps) / max(time.perf_counter() - start, 1e-9)
-                bar.update(task, completed=e["env_steps"],
-                           info=f"return {e['return']:7.1f} | last {live['last']:7.1f} | eval {live['eval']:7.1f} | "
-                                f"loss {live['loss']:6.3f} | {sps:5.1f} env steps/s")
-            elif e["event"] == "pretrain":
-                bar.update(task, info=f"pre-training: {e['updates']} updates on the seed data ...")
-            elif e["event"] == "episode":
-                live["last"] = e["ret"]
-                live["loss"] = e.get("loss", float("nan"))
-                bar.console.print(f"episode {e['episode'] + 1} ({e['kind']}): return {e['ret']:.1f}, "
-                                  f"{e['env_steps']} env steps, {e['agent_steps_per_s']:.1f} agent steps/s")
-            elif e["event"] == "final_eval_start":
-                live["eval_total"] = e["episodes"] * e["limit"]
-                bar.update(task, description=f"final evaluation, {e['episodes']} episodes", total=live["eval_total"],
-                           completed=0)
-            elif e["event"] == "eval_step":
-                bar.update(task, completed=e["episode"] * live["eval_total"] // max(c.final_eval_episodes, 1) + e["t"],
-                           info=f"episode {e['episode'] + 1}: return {e['return']:7.1f}")
-            elif e["event"] == "eval":
-                live["eval"] = e["ret"]
-                what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
-                bar.console.print(f"{what} at {e['env_steps']} env steps: return {e['ret']:.1f}")
-
-        rows = train_guarded(agent, lambda: agent.learn(total, callback=callback))
-    wall = time.perf_counter() - start
-    done = agent.env_steps - start_steps
-    record = {"command": "train tdmpc2", "algo": "tdmpc2", "env": env, "run_dir": out, **summary(rows),
-              "wall_s": round(wall, 1),
-              "env_steps_per_s": round(done / wall, 2) if wall > 0 else None, "updates": agent.updates,
-              "eval_episodes": c.final_eval_episodes, "action_repeat": agent.action_repeat,
-              "nonfinite": int(sum(int(r.get("nonfinite", 0) or 0) for r in rows)),
-              "seed": c.seed, "size": c.size, "device": str(agent.device), "resumed": resume}
+    rows, wall, done = train_for_steps(agent, "TD-MPC2", _progress_view())
+    record = steps_record("train tdmpc2", agent, out, rows, wall, done, resume=resume)
     click.echo(f"results in {out}: config.json, metrics.csv, checkpoints/latest, replay/, plots/learning_curve.png",
                err=True)
     emit_json(record)
     return record
 
 
+def _progress_view() -> Any:
+    """The progress bar's view of :meth:`TDMPC2.learn`'s events (the final evaluation's aside)."""
+    live: dict[str, Any] = {"last": float("nan"), "loss": float("nan"), "eval": float("nan")}
+
+    def show(bar: Any, task: Any, e: dict[str, Any], sps: float | None) -> None:
+        if e["event"] == "step":
+            bar.update(task, completed=e["env_steps"],
+                       info=f"return {e['return']:7.1f} | last {live['last']:7.1f} | eval {live['eval']:7.1f} | "
+                            f"loss {live['loss']:6.3f} | {sps:5.1f} env steps/s")
+        elif e["event"] == "pretrain":
+            bar.update(task, info=f"pre-training: {e['updates']} updates on the seed data ...")
+        elif e["event"] == "episode":
+            live["last"] = e["ret"]
+            live["loss"] = e.get("loss", float("nan"))
+            bar.console.print(f"episode {e['episode'] + 1} ({e['kind']}): return {e['ret']:.1f}, "
+                              f"{e['env_steps']} env steps, {e['agent_steps_per_s']:.1f} agent steps/s")
+        elif e["event"] == "eval":
+            live["eval"] = e["ret"]
+            what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
+            bar.console.print(f"{what} at {e['env_steps']} env steps: return {e['ret']:.1f}")
+
+    return show
+
+
 @click.command("tdmpc2")
 @click.option("--env", "env_name", default=None,
               help="A recede.envs name (default dmc:cartpole-balance; dmc:reacher-easy, cartpole-balance, ...).")
-@click.option("--steps", type=click.IntRange(min=1), default=None,
-              help="Environment steps in total (agent steps x action repeat). Default: the preset's; on --resume: "
-                   "extends the run.")
-@click.option("--out", type=click.Path(file_okay=False), default=None,
-              help="Run directory (default runs/tdmpc2-ENV-TIME).")
-@click.option("--resume", is_flag=True, help="Continue the run in --out (after a crash or kill).")
-@click.option("--seed", default=None, type=int, help="Default 0.")
+@steps_option
+@run_options("tdmpc2", resume_help="Continue the run in --out (after a crash or kill).")
 @click.option("--preset", default=None, type=click.Choice(["small", "default", "debug"]),
               help="small (the default): ~1M-parameter model for a CPU; default: the paper's 5M model (GPU); "
                    "debug: tests.")
@@ -137,8 +109,7 @@ def tdmpc2(env_name: str | None, steps: int | None, out: str | None, resume: boo
            seed_steps: int | None, samples: int | None, horizon: int | None, execute: str | None,
            tau: float | None, action_repeat: int | None, set_: tuple[str, ...], no_tensorboard: bool) -> None:
     """TD-MPC2: a decoder-free latent model planned with MPPI, policy-prior samples and a value bootstrap."""
-    if resume and out is None:
-        raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
+    require_out(resume, out)
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                compile=compile_, threads=threads, eval_every=eval_every, eval_episodes=eval_episodes,
                seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,

@@ -29,15 +29,14 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from recede._io import save_checkpoint
-from recede.algos._agent import Agent, check_finite_losses, read_saved_agent, summary
-from recede.algos._run import open_run, optimizer_tensors, register_recipe, restore_optimizer
+from recede.algos._agent import check_finite_losses, summary
+from recede.algos._online import Callback, StepBudgetAgent, env_limits
+from recede.algos._run import register_recipe
 from recede.algos.tdmpc2._config import TDMPC2Config, _make_env, heuristic_discount, tdmpc2_planner, tdmpc2_preset
 from recede.algos.tdmpc2._losses import RunningScale, policy_loss, tdmpc2_losses
 from recede.control import MPC
@@ -48,7 +47,7 @@ __all__ = ["TDMPC2", "summary"]
 
 
 # ------------------------------------------------------------------------------------------------ agent
-class TDMPC2(Agent):
+class TDMPC2(StepBudgetAgent):
     """The TD-MPC2 agent and its training loop (``TDMPC2("dmc:cartpole-balance").learn()``).
 
     Args:
@@ -62,23 +61,18 @@ class TDMPC2(Agent):
     """
 
     algo = "tdmpc2"
+    config_cls = TDMPC2Config
 
     def __init__(self, env: str | Any | None = None, *, config: TDMPC2Config | None = None,
                  run_dir: str | os.PathLike | None = None, resume: bool = False, tensorboard: bool = True,
                  device: torch.device | str = "cpu", preset: str | None = None, **overrides: Any) -> None:
         self.env = None if env is None or isinstance(env, str) else env
         env_name = env if isinstance(env, str) else getattr(getattr(env, "spec", None), "id", None)
-        if env_name is not None:
-            overrides = {"env": env_name, **overrides}
-        elif env is not None and config is None:
+        if env_name is None and env is not None and config is None:
             raise ValueError("TDMPC2: pass a recede.envs name, or a config naming the env")
-        if config is None and not resume:
-            if env_name is None:
-                raise ValueError("TDMPC2: pass a recede.envs name (env=...) or a config")
-            config = tdmpc2_preset(env_name)
-        self.run, config = open_run(run_dir, algo=self.algo, config_cls=TDMPC2Config, config=config,
-                                    changes=overrides, resume=resume, tensorboard=tensorboard, preset=preset)
-        self.config = c = config
+        self.config = c = self._open_run(env_name, config, overrides, preset_fn=tdmpc2_preset,
+                                         missing="TDMPC2: pass a recede.envs name (env=...) or a config",
+                                         run_dir=run_dir, resume=resume, tensorboard=tensorboard, preset=preset)
         env_name = c.env
         if self.env is None:
             self.env = _make_env(env_name, c.action_repeat)
@@ -89,12 +83,10 @@ class TDMPC2(Agent):
                              f"(wrap it with gymnasium.wrappers.RescaleAction)")
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self.action_dim = int(np.prod(space.shape))
-        self.action_repeat = int(getattr(self.env.unwrapped, "action_repeat", 1))
+        self.action_repeat, self.episode_limit = env_limits(self.env, c.max_episode_steps)
         if c.action_repeat is not None and c.action_repeat != self.action_repeat:
             raise ValueError(f"action_repeat={c.action_repeat} in the config, but the env given repeats "
                              f"{self.action_repeat}; build the env with the same action repeat")
-        self.episode_limit = int(c.max_episode_steps or getattr(self.env.unwrapped, "max_episode_steps", None)
-                                 or getattr(getattr(self.env, "spec", None), "max_episode_steps", None) or 1000)
         self.discount = c.discount if c.discount is not None else heuristic_discount(self.episode_limit)
         self.seed_steps = c.seed_steps if c.seed_steps is not None else max(1000, 5 * self.episode_limit)
         episodic = c.episodic if c.episodic is not None else not env_name.startswith("dmc:")
@@ -120,15 +112,9 @@ class TDMPC2(Agent):
         self._noise = torch.Generator(device=self.device)
         self._losses = self._compiled_losses() if c.compile else tdmpc2_losses
         self.buffer = ReplayBuffer(None if self.run is None else self.run.replay_dir)
-        self._rows: list[dict[str, Any]] = []
-        if self.run is not None:
-            if resume:
-                self._restore_run()
-            else:
-                self.run.write_config({"algo": "tdmpc2", "env": env_name, "config": c.to_dict(),
-                                       "model": self.model_config.to_dict(), "discount": self.discount,
-                                       "seed_steps": self.seed_steps, "device": str(self.device)})
-        self.reset()
+        self._start_run(resume, {"algo": "tdmpc2", "env": env_name, "config": c.to_dict(),
+                                 "model": self.model_config.to_dict(), "discount": self.discount,
+                                 "seed_steps": self.seed_steps, "device": str(self.device)})
 
     def _compiled_losses(self) -> Callable[..., Any]:
         return torch.compile(tdmpc2_losses)
@@ -172,14 +158,6 @@ class TDMPC2(Agent):
         return action.cpu().numpy().astype(np.float32)
 
     # ------------------------------------------------------------------------------------ training
-    @property
-    def agent_steps(self) -> int:
-        return self.buffer.num_transitions
-
-    @property
-    def env_steps(self) -> int:
-        return self.agent_steps * self.action_repeat
-
     def _batch(self) -> tuple[torch.Tensor, ...]:
         c = self.config
         rng = np.random.default_rng([c.seed, self.updates])
@@ -235,76 +213,32 @@ class TDMPC2(Agent):
         out.update(loss=float(loss.detach()), grad_norm=float(grad_norm))
         return out
 
-    def learn(self, steps: int | None = None, *, callback: Callable[[dict[str, Any]], None] | None = None
-              ) -> list[dict[str, Any]]:
+    def learn(self, steps: int | None = None, *, callback: Callback | None = None) -> list[dict[str, Any]]:
         """Train until ``steps`` environment steps in total (default: the config's ``steps``).
 
         ``callback(event)`` receives ``{"event": "step" | "pretrain" | "episode" | "eval", ...}`` dicts.
         Returns the metric rows so far (one per episode, evaluations as ``kind="eval"`` rows).
         """
-        steps = self.config.steps if steps is None else int(steps)
-        while self.env_steps < steps:
-            row = self._episode(steps, callback)
-            self._log(row)
-            if callback is not None:
-                callback({"event": "episode", **row})
-            c = self.config
-            if c.eval_every and (self.env_steps // c.eval_every) > getattr(self, "_evals_done", 0) and \
-                    self.updates > 0:
-                self._evals_done = self.env_steps // c.eval_every
-                ev = self.evaluate_returns(c.eval_episodes)
-                erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(ev)), length=0,
-                            env_steps=self.env_steps, agent_steps=self.agent_steps)
-                self._log(erow)
-                if callback is not None:
-                    callback({"event": "eval", **erow})
-            if self.run is not None and (self._episodes_done() % c.checkpoint_every == 0 or self.env_steps >= steps):
-                self._checkpoint()
-                self._plot([r for r in self.run.rows if r.get("kind") != "eval"])
-        if self.env_steps >= self.config.steps and self.config.final_eval_episodes and \
-                self._final_eval_at != self.env_steps:
-            self._final_evaluation(callback)
-        return self.metrics
+        return self._learn(steps, callback)
 
-    def _final_evaluation(self, callback: Callable[[dict[str, Any]], None] | None) -> None:
-        """The evaluation that ends training (``final_eval_episodes`` noise-free episodes), logged as an eval row."""
-        n = self.config.final_eval_episodes
-        if callback is not None:
-            callback({"event": "final_eval_start", "episodes": n, "limit": self.episode_limit})
-        step = None if callback is None else (
-            lambda ep, t, ret: callback({"event": "eval_step", "episode": ep, "t": t, "return": ret}))
-        rets = list(self.evaluate(n, seed=1_000_000, callback=step).returns)
-        erow = dict(episode=max(self._episodes_done() - 1, 0), kind="eval", ret=float(np.mean(rets)), length=0,
-                    env_steps=self.env_steps, agent_steps=self.agent_steps, eval_episodes=n, final=True)
-        self._final_eval_at = self.env_steps
-        self._log(erow)
-        if self.run is not None:
-            self._checkpoint()
-        if callback is not None:
-            callback({"event": "eval", **erow})
-
-    def _log(self, row: dict[str, Any]) -> None:
-        if self.run is not None:
-            self.run.log(row, step=int(row["env_steps"]))
-        else:
-            self._rows.append(row)
-
-    @property
-    def metrics(self) -> list[dict[str, Any]]:
-        return list(self.run.rows) if self.run is not None else list(self._rows)
-
-    def _episodes_done(self) -> int:
-        return sum(1 for e in self.buffer if not e.info.get("interrupted"))
-
-    def _episode(self, steps: int, callback: Callable | None) -> dict[str, Any]:
+    def _after_episode(self, row: dict[str, Any], callback: Callback | None) -> None:
+        """The evaluation every ``eval_every`` env steps (once updates have begun), logged as an eval row."""
         c = self.config
-        index = self._episodes_done()
-        draw = len(self.buffer)
-        obs, _ = self.env.reset(seed=c.seed * 100_003 + draw)
-        rng = np.random.default_rng([c.seed, draw])
-        self.reset(c.seed * 1_000 + draw)
+        if c.eval_every and (self.env_steps // c.eval_every) > getattr(self, "_evals_done", 0) and self.updates > 0:
+            self._evals_done = self.env_steps // c.eval_every
+            ev = self.evaluate_returns(c.eval_episodes)
+            erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(ev)), length=0,
+                        env_steps=self.env_steps, agent_steps=self.agent_steps)
+            self._log(erow)
+            if callback is not None:
+                callback({"event": "eval", **erow})
+
+    def _episode(self, steps: int, callback: Callback | None) -> dict[str, Any]:
+        """One episode, seed actions until ``seed_steps`` agent steps, updating as it goes; its metrics row."""
+        c = self.config
+        index = self.episodes_done
         kind = "seed" if self.agent_steps < self.seed_steps else "mpc"
-        writer = self.buffer.start_episode(obs, info={"kind": kind, "episode": index})
+        obs, rng, writer = self._start_episode(index, kind)
         total, t, done = 0.0, 0, False
         start = time.perf_counter()
         plan_s = update_s = 0.0
@@ -318,13 +252,9 @@ class TDMPC2(Agent):
                 t0 = time.perf_counter()
                 action = self.act(obs, explore=c.explore)
                 plan_s += time.perf_counter() - t0
-            obs, reward, terminated, truncated, _ = self.env.step(action)
             t += 1
-            out_of_budget = (self.agent_steps + t) * self.action_repeat >= steps
-            truncated = bool(truncated) or t >= self.episode_limit or out_of_budget
-            writer.add(action, float(reward), obs, bool(terminated), truncated, flush=self.run is not None)
-            total += float(reward)
-            done = bool(terminated) or truncated
+            obs, reward, done, out_of_budget = self._env_step(writer, action, t, steps)
+            total += reward
             # the buffer holds finished episodes only: the one being collected joins at its end, so with
             # seed_steps shorter than an episode the pre-training waits for the first episode to finish
             n_updates = 0
@@ -338,9 +268,7 @@ class TDMPC2(Agent):
                     for k, v in self.update().items():
                         losses.setdefault(k, []).append(v)
                 update_s += time.perf_counter() - t0
-            if callback is not None:
-                callback({"event": "step", "episode": index, "t": t, "return": total,
-                          "env_steps": (self.agent_steps + t) * self.action_repeat})
+            self._step_event(callback, index, t, total)
             if out_of_budget:
                 break
         writer.finish()
@@ -361,52 +289,21 @@ class TDMPC2(Agent):
         return list(self.evaluate(episodes, seed=seed, explore=explore).returns)
 
     # ------------------------------------------------------------------------------------ persistence
-    def _tensors_and_state(self, with_optim: bool) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-        tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}
-        state: dict[str, Any] = {"algo": "tdmpc2", "config": self.config.to_dict(),
-                                 "model": self.model_config.to_dict(), "updates": self.updates,
-                                 "agent_steps": self.agent_steps, "env_steps": self.env_steps,
-                                 "q_scale": float(self.scale.value), "discount": self.discount}
-        if with_optim:
-            for prefix, opt in (("optim", self.optim), ("pi_optim", self.pi_optim)):
-                t, meta = optimizer_tensors(prefix, opt)
-                tensors.update(t)
-                state[prefix] = meta
-            tensors["rng.gen"] = self._gen.get_state()
-            state["evals_done"] = getattr(self, "_evals_done", 0)
-            state["final_eval_at"] = self._final_eval_at
-        return tensors, state
+    def _optimizers(self) -> tuple[tuple[str, torch.optim.Optimizer], ...]:
+        return (("optim", self.optim), ("pi_optim", self.pi_optim))
 
-    def _checkpoint(self) -> None:
-        assert self.run is not None
-        tensors, state = self._tensors_and_state(with_optim=True)
-        self.run.save_checkpoint(tensors, state)
+    def _saved_state(self) -> dict[str, Any]:
+        return {"q_scale": float(self.scale.value), "discount": self.discount}
 
-    def _load_tensors(self, tensors: dict[str, torch.Tensor], state: dict[str, Any], with_optim: bool) -> None:
-        self.model.load_state_dict({k[6:]: v.to(self.device) for k, v in tensors.items() if k.startswith("model.")})
-        self.updates = int(state.get("updates", 0))
+    def _resume_state(self) -> dict[str, Any]:
+        return {"evals_done": getattr(self, "_evals_done", 0), **super()._resume_state()}
+
+    def _restore_state(self, state: dict[str, Any], resuming: bool) -> None:
+        super()._restore_state(state, resuming)
         self._env_steps_at_load = int(state.get("env_steps", 0))
         self.scale.value.fill_(float(state.get("q_scale", 1.0)))
-        if with_optim and "optim" in state:
-            restore_optimizer("optim", self.optim, tensors, state["optim"])
-            restore_optimizer("pi_optim", self.pi_optim, tensors, state["pi_optim"])
-            self._gen.set_state(tensors["rng.gen"].to(torch.uint8).cpu())
+        if resuming:
             self._evals_done = int(state.get("evals_done", 0))
-            self._final_eval_at = int(state.get("final_eval_at", -1))
-
-    def _restore_run(self) -> None:
-        assert self.run is not None
-        rows: list[dict[str, Any]] = []
-        if self.run.has_checkpoint():
-            tensors, state = self.run.load_checkpoint()
-            self._load_tensors(tensors, state, with_optim=True)
-            rows = list(state.get("metrics_rows", []))
-        self.run.set_rows(rows)
-
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the agent (weights as safetensors, settings as JSON) to folder ``path``."""
-        tensors, state = self._tensors_and_state(with_optim=False)
-        return save_checkpoint(path, tensors, state)
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, env: Any = None, device: torch.device | str = "cpu") -> TDMPC2:
@@ -414,12 +311,7 @@ class TDMPC2(Agent):
 
         The agent plans exactly as the saved one did after ``reset()``.
         """
-        tensors, state = read_saved_agent(path, cls.algo)
-        config = TDMPC2Config.from_dict(state["config"])
-        agent = cls(env if env is not None else config.env, config=config, device=device)
-        agent._load_tensors(tensors, state, with_optim=False)
-        agent.reset()
-        return agent
+        return cls._load_saved(path, env=env, device=device)
 
 
 
