@@ -1,0 +1,123 @@
+"""The shared runner of the claims scripts: a closed-loop episode of planner P on task T with exact model M.
+
+``episode(task, planner, seed=s)`` runs ``recede.MPC`` with the task's exact (oracle) model on the real
+environment and returns the env's return, the executed actions, the first step's predicted return and the
+model evaluations the planner spent per control step. Evaluations are counted, not computed from the
+settings: the model is wrapped in a ``recede.FunctionModel`` whose ``step`` counts the rows it is given, so
+"rollouts per step" is (one-step evaluations per control step) ÷ horizon, forward passes only (a gradient
+planner's backward passes come on top).
+
+Tasks (as ``benchmarks/planner_defaults.py``):
+
+- ``pendulum``: Gymnasium ``Pendulum-v1`` from hanging down (θ = π, θ̇ = 0), 200 steps, torque ±2.
+- ``cartpole-swingup``: ``recede.envs.make("cartpole-swingup")`` from its seeded start near hanging down,
+  500 steps (ends early if the cart leaves the track), force ±1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import recede
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE.parent / "results" / "claims"
+sys.path.insert(0, str(HERE.parent))
+from _provenance import provenance  # noqa: E402
+
+TASKS = {"pendulum": dict(steps=200, bound=2.0), "cartpole-swingup": dict(steps=500, bound=1.0)}
+PENDULUM_OPTIMUM = -299.0  # value iteration from hanging down, benchmarks/README §2
+
+
+class Counted:
+    """``model`` as a ``recede.FunctionModel`` that counts the (state, action) rows ``step`` is given."""
+
+    def __init__(self, model: Any):
+        self.calls = 0
+
+        def step(state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+            self.calls += action.shape[:-1].numel()
+            return model.step(state, action)
+
+        self.model = recede.FunctionModel(step=step, reward=model.reward, encode=model.encode,
+                                          terminated=getattr(model, "terminated", None))
+
+
+def exact_model(task: str) -> Any:
+    return recede.models.PendulumModel() if task == "pendulum" else recede.models.CartPoleModel(task="swingup")
+
+
+def episode(task: str, planner: Any, *, seed: int, steps: int | None = None, terminal_value: Any = False,
+            warm_start: bool = True, discount: float = 1.0) -> dict:
+    """One closed-loop episode; ``terminal_value`` is ``MPC``'s (``False``: none, or a callable ``V(s_H)``)."""
+    counted = Counted(exact_model(task))
+    mpc = recede.MPC(counted.model, planner, discount=discount, terminal_value=terminal_value,
+                     warm_start=warm_start)
+    env = recede.envs.make("Pendulum-v1" if task == "pendulum" else task)
+    obs, _ = env.reset(seed=seed)
+    if task == "pendulum":
+        env.unwrapped.state = np.array([math.pi, 0.0])
+        obs = np.array([-1.0, 0.0, 0.0], dtype=np.float32)
+    total, actions, predicted, t0 = 0.0, [], None, time.perf_counter()
+    for _ in range(steps or TASKS[task]["steps"]):
+        result = mpc.plan(np.asarray(obs, dtype=np.float32))
+        predicted = float(result.predicted_return[0]) if predicted is None else predicted
+        action = result.action[0].numpy()
+        obs, reward, terminated, truncated, _ = env.step(action)
+        total += float(reward)
+        actions.append(float(action[0]))
+        if terminated or truncated:
+            break
+    env.close()
+    return {"return": total, "actions": actions, "steps": len(actions), "first_predicted_return": predicted,
+            "rollouts_per_step": counted.calls / len(actions) / planner.horizon,
+            "wall_s_shared_machine": time.perf_counter() - t0}
+
+
+def smoothness(actions: list[float], *, cutoff: float = 0.25) -> dict:
+    """Mean ``|a_t − a_{t−1}|`` and the share of the (mean-removed) action signal's power above ``cutoff`` ×
+    the Nyquist frequency (a one-sided periodogram of the executed actions)."""
+    a = np.asarray(actions, dtype=float)
+    power = np.abs(np.fft.rfft(a - a.mean())) ** 2
+    freq = np.fft.rfftfreq(a.size)  # cycles per step; Nyquist = 0.5
+    return {"mean_abs_change": float(np.abs(np.diff(a)).mean()),
+            "high_freq_share": float(power[freq > cutoff * 0.5].sum() / max(power.sum(), 1e-12))}
+
+
+def parser(doc: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="planner and env seeds")
+    p.add_argument("--quick", action="store_true", help="smoke run in seconds (writes claimN_quick.*)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    return p
+
+
+def start(args: argparse.Namespace) -> None:
+    torch.set_num_threads(args.threads)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+
+
+def write(name: str, args: argparse.Namespace, data: dict) -> Path:
+    """``results/claims/<name>[_quick].json`` with provenance and the command that regenerates it."""
+    stem = name + ("_quick" if args.quick else "")
+    command = "python " + shlex.join([f"benchmarks/claims/{Path(sys.argv[0]).name}", *sys.argv[1:]])
+    out = {"claim": name, "command": command, "quick": args.quick, "seeds": args.seeds,
+           "note": "wall times are from a shared, loaded 2-core machine: not a speed measurement",
+           **data, "provenance": provenance()}
+    path = RESULTS / f"{stem}.json"
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(out, indent=1) + "\n")
+    os.replace(tmp, path)
+    print(f"wrote {path.relative_to(HERE.parents[1])} and {stem}.png; regenerate with:\n  {command}")
+    return RESULTS / f"{stem}.png"
