@@ -21,6 +21,7 @@ import json
 import math
 import os
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -32,7 +33,8 @@ import torch
 import recede
 
 HERE = Path(__file__).resolve().parent
-RESULTS = HERE.parent / "results" / "claims"
+RESULTS = Path(os.environ.get("RECEDE_CLAIMS_RESULTS", HERE.parent / "results" / "claims"))
+DOCS_ASSETS = HERE.parents[1] / "docs" / "assets" / "claims"  # the full runs' figures, as docs/claims.md shows them
 sys.path.insert(0, str(HERE.parent))
 from _provenance import provenance  # noqa: E402
 
@@ -119,5 +121,12 @@ def write(name: str, args: argparse.Namespace, data: dict) -> Path:
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(out, indent=1) + "\n")
     os.replace(tmp, path)
-    print(f"wrote {path.relative_to(HERE.parents[1])} and {stem}.png; regenerate with:\n  {command}")
+    print(f"wrote {path} and {stem}.png; regenerate with:\n  {command}")
     return RESULTS / f"{stem}.png"
+
+
+def publish(png: Path, args: argparse.Namespace) -> None:
+    """Copy a full run's figure to docs/assets/claims/ (the docs site only sees files under docs/)."""
+    if not args.quick and "RECEDE_CLAIMS_RESULTS" not in os.environ:
+        DOCS_ASSETS.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(png, DOCS_ASSETS / png.name)

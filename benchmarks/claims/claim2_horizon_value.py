@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 from _plot import figure
-from _run import PENDULUM_OPTIMUM, episode, parser, start, write
+from _run import PENDULUM_OPTIMUM, episode, parser, publish, start, write
 from pendulum_value import pendulum_value
 
 import recede
@@ -55,6 +55,7 @@ def main() -> None:
                   "ylabel": "return (200 steps)", "logx": True, "series": series,
                   "styles": {k: "--" for k in series if "V" in k},
                   "hline": (PENDULUM_OPTIMUM, "optimum −299")}], caption=budget)
+    publish(png, args)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ import time
 import numpy as np
 import torch
 from _plot import figure
-from _run import Counted, parser, start, write
+from _run import Counted, parser, publish, start, write
 
 import recede
 
@@ -103,7 +103,7 @@ def dimension_toy(dims: list[int], seed: int, budget: int, horizon: int = 20) ->
 def main() -> None:
     args = parser(__doc__).parse_args()
     start(args)
-    steps, budget = (5, 80) if args.quick else (100, 400)
+    steps, budget = (3, 80) if args.quick else (100, 400)
     horizons, dims = ([5, 10], [2, 4]) if args.quick else ([5, 10, 20, 40, 80], [2, 5, 10, 20])
     names = list(planners(budget, 20, 2.0, 0))
     starts = {n: [many_starts(n, s, steps, budget) for s in args.seeds] for n in names}
@@ -134,6 +134,7 @@ def main() -> None:
         {"title": "point mass in d dims: cost ÷ optimum", "xlabel": "action dimension d", "ylabel": "cost ÷ optimum",
          "logy": True, "series": {n: (dims, [toy[s][n] for s in args.seeds]) for n in names},
          "hline": (1.0, "optimum")}], caption=caption)
+    publish(png, args)
 
 
 if __name__ == "__main__":

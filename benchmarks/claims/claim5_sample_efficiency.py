@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 from _plot import figure
-from _run import PENDULUM_OPTIMUM, episode, parser, start, write
+from _run import PENDULUM_OPTIMUM, episode, parser, publish, start, write
 
 import recede
 
@@ -57,7 +57,7 @@ def main() -> None:
     p.add_argument("--swingup-steps", type=int, default=200)
     args = p.parse_args()
     start(args)
-    budgets = [30, 100, 300] if args.quick else [30, 100, 300, 1000, 3000, 10000]
+    budgets = [30, 100] if args.quick else [30, 100, 300, 1000, 3000, 10000]
     setup = {"pendulum": dict(horizon=20, bound=2.0, steps=20 if args.quick else 200),
              "cartpole-swingup": dict(horizon=10 if args.quick else 50, bound=1.0,
                                       steps=10 if args.quick else args.swingup_steps)}
@@ -94,6 +94,7 @@ def main() -> None:
     png = write("claim5", args, {"budgets": budgets, "caption": caption, "tasks": results,
                                  "todo": ["the same on a learned model (PETS ensemble)"]})
     figure(png, panels, caption=caption)
+    publish(png, args)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ import dataclasses
 import numpy as np
 import torch
 from _plot import figure
-from _run import episode, parser, smoothness, start, write
+from _run import episode, parser, publish, smoothness, start, write
 
 import recede
 
@@ -79,7 +79,7 @@ def mppi_variant(label: str, seed: int, quick: bool, steps: int) -> dict:
 def main() -> None:
     args = parser(__doc__).parse_args()
     start(args)
-    steps = {"pendulum": 30 if args.quick else 200, "cartpole-swingup": 20 if args.quick else 300}
+    steps = {"pendulum": 20 if args.quick else 200, "cartpole-swingup": 10 if args.quick else 300}
     compare, traces = {}, {}
     for task in steps:
         compare[task] = {}
@@ -98,7 +98,7 @@ def main() -> None:
                   f"{np.mean(e['mean_abs_change']):.3f}  power above Nyquist/4 {np.mean(e['high_freq_share']):.3f}",
                   flush=True)
     variants = {}
-    for label in MPPI_VARIANTS:
+    for label in list(MPPI_VARIANTS)[:: 4 if args.quick else 1]:
         rs = [mppi_variant(label, s, args.quick, steps["pendulum"]) for s in args.seeds]
         variants[label] = {k: [r[k] for r in rs] for k in rs[0]}
         print(f"MPPI {label:32s} return {np.mean(variants[label]['return']):7.1f}  after swing-up: mean|Δa| "
@@ -115,12 +115,13 @@ def main() -> None:
                           for a in [traces[f"{task} {n}"]]}} for task in steps]
     lam = ["λ 0.1", "default (λ 1, σ 1, 1 it., 1000)", "λ 10", "λ 100"]
     sig = ["σ 0.25", "σ 0.5", "default (λ 1, σ 1, 1 it., 1000)"]
-    tail = {k: variants[k]["tail_mean_abs_change"] for k in variants}
+    tail = {k: variants.get(k, {}).get("tail_mean_abs_change", [np.nan] * len(args.seeds)) for k in MPPI_VARIANTS}
     panels.append({"title": "Pendulum MPPI after swing-up (last 100 steps)", "xlabel": "temperature λ (σ 1) / "
                    "noise σ (λ 1)", "ylabel": "mean |a_t − a_{t−1}|", "logx": True,
                    "series": {"vs λ": ([0.1, 1, 10, 100], np.array([tail[k] for k in lam]).T),
                               "vs σ": ([0.25, 0.5, 1.0], np.array([tail[k] for k in sig]).T)}})
     figure(png, panels, caption=budget)
+    publish(png, args)
 
 
 if __name__ == "__main__":
