@@ -127,7 +127,7 @@ def main() -> None:
         {"title": "Pendulum, 16 starts: return at equal budget", "xlabel": "planner",
          "ylabel": f"return ({steps} steps)",
          "series": {"mean over 16 starts": (list(range(len(names))), np.array(per_seed).T)},
-         "xticks": names},
+         "xticks": names, "styles": {"mean over 16 starts": ""}},
         {"title": "‖∂R/∂a_0‖ vs horizon (exact Pendulum)", "xlabel": "horizon H", "ylabel": "median gradient norm",
          "logx": True, "logy": True,
          "series": {"median": (horizons, [[norms[s][h]["median"] for h in horizons] for s in args.seeds])}},
