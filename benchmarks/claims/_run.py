@@ -110,18 +110,23 @@ def start(args: argparse.Namespace) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
 
 
+def command() -> str:
+    """The command line that ran this script, from the repository root."""
+    return "python " + shlex.join([f"benchmarks/claims/{Path(sys.argv[0]).name}", *sys.argv[1:]])
+
+
 def write(name: str, args: argparse.Namespace, data: dict) -> Path:
     """``results/claims/<name>[_quick].json`` with provenance and the command that regenerates it."""
     stem = name + ("_quick" if args.quick else "")
-    command = "python " + shlex.join([f"benchmarks/claims/{Path(sys.argv[0]).name}", *sys.argv[1:]])
-    out = {"claim": name, "command": command, "quick": args.quick, "seeds": args.seeds,
+    command_ = command()
+    out = {"claim": name, "command": command_, "quick": args.quick, "seeds": args.seeds,
            "note": "wall times are from a shared, loaded 2-core machine: not a speed measurement",
            **data, "provenance": provenance()}
     path = RESULTS / f"{stem}.json"
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     tmp.write_text(json.dumps(out, indent=1) + "\n")
     os.replace(tmp, path)
-    print(f"wrote {path} and {stem}.png; regenerate with:\n  {command}")
+    print(f"wrote {path} and {stem}.png; regenerate with:\n  {command_}")
     return RESULTS / f"{stem}.png"
 
 

@@ -16,11 +16,12 @@ to the best mean return any planner reached on the task.
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 from _plot import figure
-from _run import PENDULUM_OPTIMUM, episode, parser, publish, start, write
+from _run import PENDULUM_OPTIMUM, RESULTS, command, episode, parser, publish, start, write
 
 import recede
 
@@ -55,16 +56,20 @@ def main() -> None:
     p = parser(__doc__)
     p.add_argument("--tasks", nargs="+", default=["pendulum", "cartpole-swingup"])
     p.add_argument("--swingup-steps", type=int, default=200)
+    p.add_argument("--budgets", type=int, nargs="+", default=[30, 100, 300, 1000, 3000, 10000],
+                   help="rollouts per control step")
     args = p.parse_args()
     start(args)
-    budgets = [30, 100] if args.quick else [30, 100, 300, 1000, 3000, 10000]
+    budgets = [30, 100] if args.quick else args.budgets
     setup = {"pendulum": dict(horizon=20, bound=2.0, steps=20 if args.quick else 200),
              "cartpole-swingup": dict(horizon=10 if args.quick else 50, bound=1.0,
                                       steps=10 if args.quick else args.swingup_steps)}
-    results, panels = {}, []
+    old = RESULTS / ("claim5_quick.json" if args.quick else "claim5.json")  # a run of other tasks is kept
+    old = json.loads(old.read_text()) if old.exists() else {}
+    results = {t: r for t, r in old.get("tasks", {}).items() if t not in args.tasks and old["seeds"] == args.seeds}
     for task in args.tasks:
         s = setup[task]
-        res = results[task] = {"setup": s, "planners": {}}
+        res = results[task] = {"setup": s, "command": command(), "planners": {}}
         for name in NAMES:
             runs = [[episode(task, planner(name, b, horizon=s["horizon"], bound=s["bound"], seed=seed), seed=seed,
                              steps=s["steps"]) for b in budgets] for seed in args.seeds]
@@ -84,14 +89,18 @@ def main() -> None:
         res["cem_over_icem"] = cem / icem if cem and icem else None
         print(task, f"level {level:.1f}: evaluations to reach it", res["evals_to_reach_level"],
               "CEM ÷ iCEM", res["cem_over_icem"], flush=True)
+    panels = []
+    for task, res in results.items():
+        s = res["setup"]
         panel = {"title": f"{task} (H {s['horizon']}, {s['steps']} steps)", "xlabel": "model evaluations per step",
                  "ylabel": "return", "logx": True,
                  "series": {n: (e["rollouts_per_step"], e["returns"]) for n, e in res["planners"].items()}}
-        panel["hline"] = (level, f"90 % level {level:.0f}")
+        panel["hline"] = (res["level"], f"90 % level {res['level']:.0f}")
         panels.append(panel)
-    caption = (f"exact models, closed loop; budgets {budgets} rollouts/step (CEM 5 it., iCEM 4 decaying, MPPI and "
-               f"RS 1); seeds {args.seeds}; Pendulum optimum {PENDULUM_OPTIMUM:g}")
-    png = write("claim5", args, {"budgets": budgets, "caption": caption, "tasks": results,
+    budgets_of = "; ".join(f"{t} {r['planners']['CEM']['budget']}" for t, r in results.items())
+    caption = (f"exact models, closed loop; budgets (rollouts/step) {budgets_of}; CEM 5 it., iCEM 4 decaying, MPPI "
+               f"and RS 1; seeds {args.seeds}; Pendulum optimum {PENDULUM_OPTIMUM:g}")
+    png = write("claim5", args, {"caption": caption, "tasks": results,
                                  "todo": ["the same on a learned model (PETS ensemble)"]})
     figure(png, panels, caption=caption)
     publish(png, args)
