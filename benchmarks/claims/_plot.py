@@ -21,6 +21,7 @@ def figure(path: Path, panels: list[dict], *, caption: str, band: str = "std", c
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     cols = cols or min(len(panels), 3)
     rows = -(-len(panels) // cols)
@@ -39,6 +40,10 @@ def figure(path: Path, panels: list[dict], *, caption: str, band: str = "std", c
             ax.axhline(value, color="k", lw=0.8, ls="--", label=text)
         ax.set_xscale("log" if panel.get("logx") else "linear")
         ax.set_yscale("log" if panel.get("logy") else "linear")
+        for axis, log in ((ax.xaxis, panel.get("logx")), (ax.yaxis, panel.get("logy"))):
+            if log:  # plain numbers at the decades only: minor labels overlap on short ranges
+                axis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+                axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set(title=panel["title"], xlabel=panel["xlabel"], ylabel=panel["ylabel"])
         if "xticks" in panel:  # categories at x = 0, 1, ...
             ax.set_xticks(range(len(panel["xticks"])), panel["xticks"], rotation=15, fontsize=7)

@@ -7,9 +7,10 @@ Three measurements with exact models, all through the public API:
 
 1. **Equal budgets, many starts**: Pendulum-v1 from 16 random start states a seed (θ ~ U(−π, π),
    θ̇ ~ U(−1, 1)), 100 steps closed loop through one batched ``recede.MPC`` (B = 16, the exact model
-   simulating itself), H 20, ≈ 400 forward rollouts per step each: ``GradientPlanner`` 8 starts × 50 Adam steps,
-   CEM 80 × 5 (8 elites), MPPI 400 × 1 (λ 1), ``GradientRefined(CEM 78 × 5, 10 steps)``. Return, the first
-   step's predicted return and wall time (shared machine) per step. A gradient step is also a backward pass.
+   simulating itself), H 20, ≈ 400 forward rollouts per step each: ``GradientPlanner`` 8 starts × 50
+   evaluations (49 Adam steps), CEM 80 × 5 (8 elites), MPPI 400 × 1 (λ 1), ``GradientRefined(CEM 77 × 5,
+   10 steps)``. Return, the first step's predicted return and wall time (shared machine) per step. A gradient
+   step is also a backward pass.
 2. **Gradient norm vs horizon**: ``‖∂R/∂a_0‖`` of the undiscounted H-step return (``recede.Objective``) on
    the exact Pendulum, at 64 uniform random action sequences from each of the 16 start states, H ∈ {5, 10,
    20, 40, 80}: median and 10–90 % quantiles.
