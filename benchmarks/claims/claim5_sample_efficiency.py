@@ -11,7 +11,7 @@ decays by 1.25 each; 10 elites or fewer); MPPI ``E`` samples × 1 iteration (λ 
 The x axis is the *counted* evaluations per step. Tasks: Pendulum-v1 from hanging down (200 steps, H 20) and
 the cartpole swing-up (H 50, ``--swingup-steps``, default 200 of its 500 for the budget). The "evaluations to
 reach" a level are interpolated (in log E) on the mean curve; the level is 90 % of the way from the worst
-to the best mean return any planner reached on the task.
+to the best mean return any planner reached on the task (80 % and 95 % are reported too).
 """
 
 from __future__ import annotations
@@ -52,10 +52,32 @@ def evals_to_reach(evals: list[float], means: list[float], level: float) -> floa
     return None
 
 
+FRACTIONS = (0.8, 0.9, 0.95)  # return levels: this share of the way from the worst to the best mean return
+
+
+def analyse(task: str, res: dict) -> None:
+    """Adds the return levels, the evaluations each planner needs to reach them and CEM ÷ iCEM to ``res``."""
+    means = {n: np.mean(e["returns"], 0).tolist() for n, e in res["planners"].items()}
+    best, worst = max(max(m) for m in means.values()), min(min(m) for m in means.values())
+    res["levels"] = {}
+    for stale in ("evals_to_reach_level", "cem_over_icem"):  # written by the first version of this script
+        res.pop(stale, None)
+    for f in FRACTIONS:
+        level = worst + f * (best - worst)
+        reach = {n: evals_to_reach(res["planners"][n]["rollouts_per_step"], means[n], level) for n in NAMES}
+        ratio = reach["CEM"] / reach["iCEM"] if reach["CEM"] and reach["iCEM"] else None
+        res["levels"][f"{f:g}"] = {"level": level, "evals_to_reach": reach, "cem_over_icem": ratio}
+        print(f"{task}: level {level:.1f} ({f:.0%} of the way from worst to best): evaluations to reach it",
+              {n: None if v is None else round(v) for n, v in reach.items()},
+              "CEM ÷ iCEM", None if ratio is None else round(ratio, 1), flush=True)
+    res["level"] = res["levels"]["0.9"]["level"]
+
+
 def main() -> None:
     p = parser(__doc__)
     p.add_argument("--tasks", nargs="+", default=["pendulum", "cartpole-swingup"])
     p.add_argument("--swingup-steps", type=int, default=200)
+    p.add_argument("--report", action="store_true", help="only redo the analysis and the figure from the JSON")
     p.add_argument("--budgets", type=int, nargs="+", default=[30, 100, 300, 1000, 3000, 10000],
                    help="rollouts per control step")
     args = p.parse_args()
@@ -66,8 +88,11 @@ def main() -> None:
                                       steps=10 if args.quick else args.swingup_steps)}
     old = RESULTS / ("claim5_quick.json" if args.quick else "claim5.json")  # a run of other tasks is kept
     old = json.loads(old.read_text()) if old.exists() else {}
-    results = {t: r for t, r in old.get("tasks", {}).items() if t not in args.tasks and old["seeds"] == args.seeds}
-    for task in args.tasks:
+    same_seeds = old.get("seeds") == args.seeds
+    results = {t: r for t, r in old.get("tasks", {}).items() if same_seeds and (args.report or t not in args.tasks)}
+    for task, res in results.items() if args.report else ():
+        analyse(task, res)
+    for task in [] if args.report else args.tasks:
         s = setup[task]
         res = results[task] = {"setup": s, "command": command(), "planners": {}}
         for name in NAMES:
@@ -80,15 +105,7 @@ def main() -> None:
             print(task, name, " ".join(f"{b}: {m:.1f}" for b, m in
                                        zip(budgets, np.mean(res["planners"][name]["returns"], 0), strict=True)),
                   flush=True)
-        means = {n: np.mean(e["returns"], 0).tolist() for n, e in res["planners"].items()}
-        best, worst = max(max(m) for m in means.values()), min(min(m) for m in means.values())
-        res["level"] = level = worst + 0.9 * (best - worst)
-        res["evals_to_reach_level"] = {n: evals_to_reach(res["planners"][n]["rollouts_per_step"], means[n], level)
-                                       for n in NAMES}
-        cem, icem = res["evals_to_reach_level"]["CEM"], res["evals_to_reach_level"]["iCEM"]
-        res["cem_over_icem"] = cem / icem if cem and icem else None
-        print(task, f"level {level:.1f}: evaluations to reach it", res["evals_to_reach_level"],
-              "CEM ÷ iCEM", res["cem_over_icem"], flush=True)
+        analyse(task, res)
     panels = []
     for task, res in results.items():
         s = res["setup"]
