@@ -1,7 +1,8 @@
 """Claim 5: CEM needs hundreds to thousands of rollouts per action; iCEM and MPPI spend fewer (issue 16).
 
-    python benchmarks/claims/claim5_sample_efficiency.py                     # full: both tasks, seeds 0 1 2
-    python benchmarks/claims/claim5_sample_efficiency.py --tasks pendulum    # Pendulum only
+    python benchmarks/claims/claim5_sample_efficiency.py --tasks pendulum    # Pendulum, E 30 .. 10 000 (8 min)
+    python benchmarks/claims/claim5_sample_efficiency.py --tasks cartpole-swingup --budgets 30 100 300 1000
+    python benchmarks/claims/claim5_sample_efficiency.py --report            # redo the analysis and the figure
     python benchmarks/claims/claim5_sample_efficiency.py --quick             # smoke run (seconds)
 
 Return vs model evaluations (rollouts of the horizon) per control step, closed loop through ``recede.MPC``
@@ -9,7 +10,9 @@ with the exact model, for a budget ``E ∈ {30, 100, 300, 1000, 3000, 10000}``: 
 CEM ``E/5`` samples × 5 iterations (a tenth elites); iCEM ``E/2.95`` samples × 4 iterations (its population
 decays by 1.25 each; 10 elites or fewer); MPPI ``E`` samples × 1 iteration (λ 1, σ a quarter of the range).
 The x axis is the *counted* evaluations per step. Tasks: Pendulum-v1 from hanging down (200 steps, H 20) and
-the cartpole swing-up (H 50, ``--swingup-steps``, default 200 of its 500 for the budget). The "evaluations to
+the cartpole swing-up (H 50, ``--swingup-steps``, default 200 of its 500 for the budget; its full E sweep to
+10 000 would take hours on a 2-core machine, so the recorded run stops at 1 000). Each run of some tasks keeps
+the other tasks' results in the JSON. The "evaluations to
 reach" a level are interpolated (in log E) on the mean curve; the level is 90 % of the way from the worst
 to the best mean return any planner reached on the task (80 % and 95 % are reported too).
 """
