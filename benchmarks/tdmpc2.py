@@ -64,6 +64,10 @@ TASKS = {
 }
 
 
+# Seeds 0-4 are the ones settings were chosen on; from this seed on, runs check a choice on seeds nobody looked at.
+FRESH_SEEDS = 5
+
+
 def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
         eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "mean",
         save: str | None = None, tau: float | None = None, action_repeat: int | None = None,
@@ -334,7 +338,9 @@ def _by_setting(table: list[dict]) -> list[dict]:
     of their returns."""
     groups: dict[tuple, list[dict]] = {}
     for t in sorted(table, key=_setting_order):
-        groups.setdefault((t["task"], t["action_repeat"], t["seed_steps"], t["tau"], t["execute"], t["other"]),
+        # seeds from FRESH_SEEDS on were never looked at while choosing settings: they are a group of their own
+        other = t["other"] + (" (fresh seeds)" if t["seed"] >= FRESH_SEEDS else "")
+        groups.setdefault((t["task"], t["action_repeat"], t["seed_steps"], t["tau"], t["execute"], other),
                           []).append(t)
     out = []
     for (task, repeat, seed_steps, tau, execute, other), runs in groups.items():
