@@ -139,21 +139,18 @@ class ShootingPlanner:
         low, high = self._bounds(actions)
         return torch.clamp(actions, low, high)
 
-    def _gaussian(self, mean: torch.Tensor, std: torch.Tensor, n: int) -> torch.Tensor:
-        """``n`` clipped Gaussian sequences per problem around ``mean, std [B, H, A]`` -> ``[B, n, H, A]``.
+    def _gaussian(self, mean: torch.Tensor, std: torch.Tensor, n: int,
+                  scales: torch.Tensor | None = None) -> torch.Tensor:
+        """``n`` clipped Gaussian sequences per problem around ``mean, std [B, H, A]`` -> ``[B, n, H, A]``;
+        with ``scales [n]``, candidate ``i``'s std is multiplied by ``scales[i]``.
 
         Done in place on the noise (one fused multiply-add, one clamp): at B = 64 problems these
         elementwise passes cost as much as the rollout itself.
         """
         low, high = self._bounds(mean)
         eps = self._randn((mean.shape[0], n, *mean.shape[1:]), mean)
-        return torch.addcmul(mean[:, None], std[:, None], eps, out=eps).clamp_(low, high)
-
-    def _gaussian_scaled(self, mean: torch.Tensor, std: torch.Tensor, n: int, scales: torch.Tensor) -> torch.Tensor:
-        """As :meth:`_gaussian`, with candidate ``i``'s std multiplied by ``scales[i]`` (``scales [n]``)."""
-        low, high = self._bounds(mean)
-        eps = self._randn((mean.shape[0], n, *mean.shape[1:]), mean)
-        eps.mul_(scales.to(eps)[None, :, None, None])
+        if scales is not None:
+            eps.mul_(scales.to(eps)[None, :, None, None])
         return torch.addcmul(mean[:, None], std[:, None], eps, out=eps).clamp_(low, high)
 
     def _finite_or(self, actions: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:

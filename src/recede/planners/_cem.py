@@ -75,7 +75,7 @@ class CEM(ShootingPlanner):
         self.return_best = return_best
         self.scale_mixture, self.scale_range = float(scale_mixture), float(scale_range)
         scales = mixture_scales(samples, scale_mixture, scale_range)
-        self._first_draw = self._gaussian if scales is None else functools.partial(self._gaussian_scaled, scales=scales)
+        self._first_draw = self._gaussian if scales is None else functools.partial(self._gaussian, scales=scales)
 
     @torch.no_grad()
     def plan(self, objective: Objective, state: GaussianState) -> PlanResult:
