@@ -93,8 +93,49 @@ def speed(preset: str, env: str, repeats: int) -> dict:
                 agent.update()
                 times.append(time.perf_counter() - t0)
             out["update_ms"] = round(1000 * min(times), 1)
+    out.update(rollout_step(preset, batch=1000, repeats=max(repeats, 20)))
     out.update(command=" ".join(sys.argv), provenance=provenance())
     atomic_write_json(RESULTS / f"planet_speed_{preset}.json", out)
+    return out
+
+
+def rollout_step(preset: str, batch: int, repeats: int) -> dict:
+    """Median ms of one imagined step (prior + reward) of the preset's RSSM at ``batch`` rows, beside the floor:
+    the same layers called directly in plain torch (no protocol, no checks, no state structure)."""
+    import torch.nn.functional as F
+
+    from recede.algos import planet_preset
+    from recede.models._rssm import RSSM, RSSM_SIZES, RSSMConfig, RSSMState
+
+    size = planet_preset("dmc:cartpole-swingup", preset).size
+    out: dict = {"rollout_batch": batch}
+    for dtype in (torch.float32, torch.bfloat16):
+        m = RSSM(RSSMConfig(action_dim=1, **RSSM_SIZES[size])).to(dtype).eval()
+        c, g = m.config, torch.Generator().manual_seed(0)
+        s = RSSMState(*(torch.randn(batch, d, dtype=dtype) for d in (c.deter_dim, c.stoch_dim, c.stoch_dim,
+                                                                     c.stoch_dim)))
+        a = torch.randn(batch, 1, dtype=dtype)
+
+        def recede_step(s=s, a=a, m=m, g=g):
+            nxt = m.step(s, a, generator=g)
+            return m.reward(s, a, nxt)
+
+        def plain_step(s=s, a=a, m=m, g=g):
+            h = m._gru(F.elu(m._in_z(s.z) + m._in_a(a)), s.h)
+            mean, raw = m._prior_out(F.elu(m._prior_hidden(h))).chunk(2, -1)
+            z = mean + (F.softplus(raw) + 0.1) * torch.randn(mean.shape, generator=g, dtype=mean.dtype)
+            return m._reward(torch.cat([h, z], -1)).squeeze(-1)
+
+        name = str(dtype).removeprefix("torch.")
+        with torch.no_grad():
+            for label, fn in (("rssm_step_ms", recede_step), ("plain_torch_step_ms", plain_step)):
+                fn(), fn()
+                times = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    fn()
+                    times.append(time.perf_counter() - t0)
+                out[f"{label}_{name}"] = round(1000 * float(np.median(times)), 2)
     return out
 
 

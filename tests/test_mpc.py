@@ -214,3 +214,37 @@ def test_without_warm_start_every_step_starts_afresh() -> None:
     warm = MPC(model, planner, discount=1.0)
     warm.act(torch.ones(2, 1))
     assert not torch.equal(warm._warm.mean, fresh.mean)
+
+
+def test_replan_every_k_executes_the_plan_and_keeps_filtering() -> None:
+    """``replan_every=k``: one search per ``k`` steps; in between the plan's next actions are executed, the
+    belief is updated with each of them, and the warm start of the next search is the plan shifted ``k`` steps."""
+    f = Filter()
+    p = planner(seed=2)  # horizon 3
+    mpc = MPC(f.model, p, discount=1.0, replan_every=3)
+    obs = obs_seq(2, 7, seed=4)
+    results = [mpc.plan(o) for o in obs]
+    assert len(p.warm) == 3  # steps 0, 3 and 6 planned
+    assert [r.age for r in results] == [0, 1, 2, 0, 1, 2, 0]
+    first = results[0]
+    for j in (1, 2):
+        torch.testing.assert_close(results[j].action, first.actions[:, j])
+        torch.testing.assert_close(results[j].actions, first.actions[:, j:])
+        assert results[j].plan is first.plan and not results[j].nonfinite.any()
+    assert len(f.observed) == 6  # the belief followed every executed action
+    torch.testing.assert_close(f.observed[1][1], first.actions[:, 1])
+    shifted = p.shift(p.shift(p.shift(first.plan.state)))
+    torch.testing.assert_close(p.warm[1].mean, shifted.mean)
+    # a reset plans at once, whatever the age of the plan
+    mpc.reset(rows=[0])
+    assert mpc.plan(obs[0]).age == 0 and len(p.warm) == 4
+
+
+def test_replan_every_one_is_the_default_loop_and_bad_values_are_refused() -> None:
+    obs = obs_seq(2, 4, seed=6)
+    m1, m2 = MPC(Filter().model, planner(seed=1)), MPC(Filter().model, planner(seed=1), replan_every=1)
+    for o in obs:
+        torch.testing.assert_close(m1.plan(o).action, m2.plan(o).action)
+    for bad in (0, 4, 1.5, True):
+        with pytest.raises(ValueError, match=r"replan_every must be an int in \[1, horizon=3\]"):
+            MPC(Filter().model, planner(), replan_every=bad)

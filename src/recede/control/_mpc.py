@@ -27,7 +27,10 @@ class MPCResult:
         predicted_return: ``[B]``.
         nonfinite: ``[B]`` rollouts with a non-finite return during this step's search.
         state: the latent state (posterior) that was planned from, leading dims ``[B]``.
-        plan: the planner's full :class:`~recede.planners.PlanResult`.
+        plan: the planner's full :class:`~recede.planners.PlanResult` (for a held plan, the one made ``age``
+            steps ago).
+        age: control steps since ``plan`` was made: 0 on a step that planned; ``j`` on the ``j``-th step that
+            executes an older plan (``replan_every > 1``), whose ``actions`` are then the rest ``[B, H - j, A]``.
     """
 
     action: torch.Tensor
@@ -36,6 +39,7 @@ class MPCResult:
     nonfinite: torch.Tensor
     state: State
     plan: PlanResult
+    age: int = 0
 
 
 class MPC:
@@ -64,6 +68,10 @@ class MPC:
         warm_start: start each step's search from the shifted last plan (``planner.shift``); ``False``
             starts every step afresh (``planner.init``), which can help a myopic planner that would
             otherwise keep committing to an old plan.
+        replan_every: plan every this many control steps (``1 <= k <= H``, default 1: every step) and execute
+            the plan's next action in between; the belief is still updated at every step, the warm start is
+            shifted ``k`` steps, and a step after any :meth:`reset` always plans. ``k = H`` is open loop
+            within each plan.
         device: where the model and planning run.
     """
 
@@ -80,13 +88,17 @@ class MPC:
         precision: str = "float32",
         obs_ndim: int = 1,
         warm_start: bool = True,
+        replan_every: int = 1,
         device: torch.device | str = "cpu",
     ) -> None:
         for name in ("init", "plan", "shift", "reset_rows"):
             if not callable(getattr(planner, name, None)):
                 raise TypeError("planner must have init/plan/shift/reset_rows methods; "
                                 f"{type(planner).__name__} lacks {name}")
-        self.model, self.planner = model, planner
+        if isinstance(replan_every, bool) or not isinstance(replan_every, int) or not (
+                1 <= replan_every <= planner.horizon):
+            raise ValueError(f"replan_every must be an int in [1, horizon={planner.horizon}], got {replan_every!r}")
+        self.model, self.planner, self.replan_every = model, planner, replan_every
         self.objective = Objective(model, horizon=planner.horizon, discount=discount, terminal_value=terminal_value,
                                    uncertainty_penalty=uncertainty_penalty, particles=particles, compile=compile,
                                    precision=precision)
@@ -97,6 +109,7 @@ class MPC:
         """Forget every environment (``rows=None``) or only ``rows`` (indices or a bool mask ``[B]``)."""
         if rows is None:
             self._state, self._warm, self._action, self._fresh = None, None, None, None
+            self._held, self._age = None, 0
             return
         if self._fresh is None:
             return
@@ -140,14 +153,30 @@ class MPC:
         return self._plan_batch(self._as_batch(obs)[0])
 
     def _plan_batch(self, x: torch.Tensor) -> MPCResult:
+        must_plan = self._state is None or bool(self._fresh.any()) or self._age >= self.replan_every
         state = self._belief(x)
-        result = self.planner.plan(self.objective.bind(state), self._warm)
         self._state = tree_map(lambda t: t.detach(), state)
-        self._action = result.action
-        b = result.action.shape[0]
-        self._warm = self.planner.shift(result.state) if self.warm_start else self.planner.init(b, device=self.device)
+        if not must_plan:
+            return self._hold()
+        result = self.planner.plan(self.objective.bind(state), self._warm)
+        self._action, self._held, self._age = result.action, result, 1
+        self._warm = self._next_warm(result.state)
         return MPCResult(action=result.action, actions=result.actions, predicted_return=result.predicted_return,
                          nonfinite=result.nonfinite, state=self._state, plan=result)
+
+    def _hold(self) -> MPCResult:
+        """The next action of the plan made ``age`` steps ago (``replan_every > 1``)."""
+        held, j = self._held, self._age
+        self._action, self._age = held.actions[:, j], j + 1
+        self._warm = self._next_warm(self._warm)
+        return MPCResult(action=self._action, actions=held.actions[:, j:], predicted_return=held.predicted_return,
+                         nonfinite=torch.zeros_like(held.nonfinite), state=self._state, plan=held, age=j)
+
+    def _next_warm(self, state: Any) -> Any:
+        """The warm start one step on: ``state`` shifted, or a fresh start without warm starting."""
+        if self.warm_start:
+            return self.planner.shift(state)
+        return self.planner.init(self._held.action.shape[0], device=self.device)
 
     def executed(self, action: Any) -> None:
         """Record that ``action [B, A]`` (e.g. the plan's plus exploration noise) was executed instead of the
