@@ -47,6 +47,7 @@ def run(task: str, seed: int, steps: int, preset: str, eval_every: int, eval_epi
     for target in [*range(eval_every, steps, eval_every), steps]:
         agent.learn(target)
         if target < steps:
+            snapshot(run_dir, agent.env_steps)
             curve.append({"env_steps": agent.env_steps, "eval_return": agent.evaluate(eval_episodes,
                                                                                      seed=2_000_000).mean_return})
     wall = time.perf_counter() - start
@@ -62,6 +63,20 @@ def run(task: str, seed: int, steps: int, preset: str, eval_every: int, eval_epi
            "run_dir": str(run_dir), "command": " ".join(sys.argv), "provenance": provenance()}
     atomic_write_json(RESULTS / f"planet_{task}_s{seed}.json", res)
     return res
+
+
+def snapshot(run_dir: Path, env_steps: int) -> Path:
+    """A loadable copy of the run as it is now (config, checkpoint, replay; no TensorBoard) beside it, as
+    ``<run>_at<env_steps>``: the early models that ``claims/claim1_replanning.py`` compares with the final one."""
+    import shutil
+
+    dest = run_dir.with_name(f"{run_dir.name}_at{env_steps}")
+    tmp = dest.with_name(dest.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(run_dir, tmp, ignore=shutil.ignore_patterns("tb", "plots"))
+    shutil.rmtree(dest, ignore_errors=True)
+    tmp.rename(dest)
+    return dest
 
 
 def _median(rows: list[dict], key: str) -> float | None:

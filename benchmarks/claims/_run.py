@@ -61,11 +61,19 @@ def exact_model(task: str) -> Any:
 
 
 def episode(task: str, planner: Any, *, seed: int, steps: int | None = None, terminal_value: Any = False,
-            warm_start: bool = True, discount: float = 1.0) -> dict:
+            warm_start: bool = True, discount: float = 1.0, replan_every: int = 1) -> dict:
     """One closed-loop episode; ``terminal_value`` is ``MPC``'s (``False``: none, or a callable ``V(s_H)``)."""
     counted = Counted(exact_model(task))
     mpc = recede.MPC(counted.model, planner, discount=discount, terminal_value=terminal_value,
-                     warm_start=warm_start)
+                     warm_start=warm_start, replan_every=replan_every)
+    out = closed_loop(mpc, task, seed=seed, steps=steps)
+    out["rollouts_per_step"] = counted.calls / out["steps"] / planner.horizon
+    return out
+
+
+def closed_loop(mpc: Any, task: str, *, seed: int, steps: int | None = None) -> dict:
+    """One episode of ``mpc`` (any model) on the real ``task`` from its claims start state (see above)."""
+    mpc.reset()
     env = recede.envs.make("Pendulum-v1" if task == "pendulum" else task)
     obs, _ = env.reset(seed=seed)
     if task == "pendulum":
@@ -83,7 +91,6 @@ def episode(task: str, planner: Any, *, seed: int, steps: int | None = None, ter
             break
     env.close()
     return {"return": total, "actions": actions, "steps": len(actions), "first_predicted_return": predicted,
-            "rollouts_per_step": counted.calls / len(actions) / planner.horizon,
             "wall_s_shared_machine": time.perf_counter() - t0}
 
 

@@ -95,15 +95,25 @@ class MPC:
             if not callable(getattr(planner, name, None)):
                 raise TypeError("planner must have init/plan/shift/reset_rows methods; "
                                 f"{type(planner).__name__} lacks {name}")
-        if isinstance(replan_every, bool) or not isinstance(replan_every, int) or not (
-                1 <= replan_every <= planner.horizon):
-            raise ValueError(f"replan_every must be an int in [1, horizon={planner.horizon}], got {replan_every!r}")
-        self.model, self.planner, self.replan_every = model, planner, replan_every
+        self.model, self.planner = model, planner
+        self.replan_every = replan_every
         self.objective = Objective(model, horizon=planner.horizon, discount=discount, terminal_value=terminal_value,
                                    uncertainty_penalty=uncertainty_penalty, particles=particles, compile=compile,
                                    precision=precision)
         self.obs_ndim, self.warm_start, self.device = obs_ndim, warm_start, torch.device(device)
         self.reset()
+
+    @property
+    def replan_every(self) -> int:
+        """Plan every this many control steps (settable between steps; takes effect at the next search)."""
+        return self._replan_every
+
+    @replan_every.setter
+    def replan_every(self, k: int) -> None:
+        h = self.planner.horizon
+        if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= h:
+            raise ValueError(f"replan_every must be an int in [1, horizon={h}], got {k!r}")
+        self._replan_every = k
 
     def reset(self, rows: Any = None) -> None:
         """Forget every environment (``rows=None``) or only ``rows`` (indices or a bool mask ``[B]``)."""

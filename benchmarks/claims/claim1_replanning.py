@@ -1,0 +1,138 @@
+"""Claim 1: replanning makes MPC robust to a mediocre model (issue 16).
+
+    python benchmarks/claims/claim1_replanning.py                      # every part, seeds 0 1 2
+    python benchmarks/claims/claim1_replanning.py --parts planet       # one part (the others are kept)
+    python benchmarks/claims/claim1_replanning.py --quick              # smoke run (seconds)
+
+Each plan's first ``k`` actions are executed before the next search (``recede.MPC(replan_every=k)``; the belief
+is updated at every step, the warm start shifted ``k`` steps), ``k ∈ {1, 2, 4, 8, H}`` (``k = H``: open loop
+within each plan), with the same planner for every model of a panel:
+
+- ``exact``: Pendulum-v1 from hanging down, 200 steps, the exact model, iCEM H 20, 200 samples × 3 it.
+  (PETS's Pendulum planner).
+- ``pets``: the same task and planner through a PETS ensemble (5 members, TS-∞, 5 particles) fitted on one
+  episode of random actions (200 transitions: a mediocre model), then on 4 episodes (1 random + 3 of PETS).
+- ``planet``: PlaNet on dm_control cartpole-swingup from pixels (``benchmarks/planet.py``'s runs, small
+  preset, CEM H 12): the model after 10k env steps (early, ``planet_swingup_sN_at10000``) and after 50k
+  (late, ``planet_swingup_sN``), 2 noise-free episodes each; a seed whose run directories are absent is skipped.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from _plot import figure
+from _run import HERE, RESULTS, closed_loop, episode, parser, publish, start, write
+
+import recede
+
+KS = (1, 2, 4, 8)
+PLANET_RUNS = HERE.parent / "results" / "runs"
+
+
+def icem(seed: int, quick: bool) -> recede.ICEM:
+    return recede.ICEM(horizon=20, samples=40 if quick else 200, iterations=3, elites=20 if not quick else 4,
+                       action_low=-2.0, action_high=2.0, seed=seed)
+
+
+def ks(horizon: int) -> list[int]:
+    return [*KS, horizon]
+
+
+def exact_part(seeds: list[int], quick: bool, steps: int) -> dict:
+    out = {"k": ks(20), "returns": []}
+    for seed in seeds:
+        out["returns"].append([episode("pendulum", icem(seed, quick), seed=seed, steps=steps, replan_every=k)["return"]
+                               for k in out["k"]])
+        print(f"exact  seed {seed}: " + "  ".join(f"k={k}: {r:7.1f}" for k, r in zip(out["k"], out["returns"][-1],
+                                                                                   strict=True)), flush=True)
+    return out
+
+
+def pets_part(seeds: list[int], quick: bool, steps: int) -> dict:
+    from recede.algos import PETS, pets_preset
+
+    out = {"k": ks(20), "models": {"1 episode (random)": [], "4 episodes": []}}
+    for seed in seeds:
+        overrides = dict(seed=seed, max_epochs=3, samples=40, planner_elites=4) if quick else dict(seed=seed)
+        agent = PETS(config=pets_preset("Pendulum-v1", "default", **overrides))
+        for label, episodes in (("1 episode (random)", 1), ("4 episodes", 2 if quick else 4)):
+            agent.learn(episodes)
+            agent.fit_model()
+            mpc = recede.MPC(agent.model, icem(seed, quick), discount=1.0, particles=agent.config.particles)
+            rets = []
+            for k in out["k"]:
+                mpc.replan_every = k
+                rets.append(closed_loop(mpc, "pendulum", seed=seed, steps=steps)["return"])
+            out["models"][label].append(rets)
+            print(f"pets {label:18s} seed {seed}: " + "  ".join(f"k={k}: {r:7.1f}" for k, r in
+                                                               zip(out["k"], rets, strict=True)), flush=True)
+    return out
+
+
+def planet_part(seeds: list[int], quick: bool, runs: Path) -> dict:
+    from recede.algos import load_agent
+
+    out = {"k": ks(12), "models": {"early (10k env steps)": [], "late (50k env steps)": []}, "seeds": []}
+    for seed in seeds:
+        dirs = {"early (10k env steps)": runs / f"planet_swingup_s{seed}_at10000",
+                "late (50k env steps)": runs / f"planet_swingup_s{seed}"}
+        if not all((d / "config.json").is_file() for d in dirs.values()):
+            print(f"planet seed {seed}: no run directories in {runs}, skipped", flush=True)
+            continue
+        out["seeds"].append(seed)
+        for label, d in dirs.items():
+            agent = load_agent(d)
+            rets = []
+            for k in out["k"]:
+                agent.mpc.replan_every = k
+                r = agent.evaluate(1 if quick else 2, seed=4_000_000, max_steps=10 if quick else None)
+                rets.append(float(np.mean(r.returns)))
+            agent.close()
+            out["models"][label].append(rets)
+            print(f"planet {label:22s} seed {seed}: " + "  ".join(f"k={k}: {r:6.1f}" for k, r in
+                                                                 zip(out["k"], rets, strict=True)), flush=True)
+    return out
+
+
+def main() -> None:
+    p = parser(__doc__)
+    p.add_argument("--parts", nargs="+", choices=("exact", "pets", "planet"), default=["exact", "pets", "planet"])
+    p.add_argument("--planet-runs", type=Path, default=PLANET_RUNS, help="where benchmarks/planet.py's runs are")
+    args = p.parse_args()
+    start(args)
+    steps = 20 if args.quick else 200
+    previous = RESULTS / f"claim1{'_quick' if args.quick else ''}.json"
+    parts = json.loads(previous.read_text()).get("parts", {}) if previous.is_file() else {}
+    if "exact" in args.parts:
+        parts["exact"] = exact_part(args.seeds, args.quick, steps)
+    if "pets" in args.parts:
+        parts["pets"] = pets_part(args.seeds, args.quick, steps)
+    if "planet" in args.parts:
+        parts["planet"] = planet_part(args.seeds, args.quick, args.planet_runs)
+    budget = (f"Pendulum-v1 from hanging down, {steps} steps, iCEM H 20 × 200 samples × 3 it. for the exact model "
+              "and PETS (5 members, TS-∞, 5 particles); PlaNet small on cartpole-swingup from pixels, CEM H 12 × "
+              "400 × 5 it., 2 episodes per point; seeds " + ", ".join(map(str, args.seeds)))
+    png = write("claim1", args, {"budget": budget, "parts": parts})
+    panels = []
+    if "exact" in parts or "pets" in parts:
+        series = {}
+        if "exact" in parts:
+            series["exact model"] = (parts["exact"]["k"], parts["exact"]["returns"])
+        for label, ys in parts.get("pets", {}).get("models", {}).items():
+            series[f"PETS, {label}"] = (parts["pets"]["k"], ys)
+        panels.append({"title": "Pendulum: return vs actions per plan", "xlabel": "k (actions executed per plan; "
+                       "20 = open loop)", "ylabel": "return", "logx": True, "series": series})
+    planet = parts.get("planet", {})
+    if any(planet.get("models", {}).values()):
+        panels.append({"title": f"PlaNet cartpole-swingup (seeds {planet['seeds']})", "xlabel": "k (12 = open "
+                       "loop)", "ylabel": "return", "logx": True,
+                       "series": {label: (planet["k"], ys) for label, ys in planet["models"].items() if ys}})
+    figure(png, panels, caption=budget)
+    publish(png, args)
+
+
+if __name__ == "__main__":
+    main()
