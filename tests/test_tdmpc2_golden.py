@@ -1,0 +1,115 @@
+"""Golden file of the one-task TD-MPC2 agent: parameter names and shapes, model outputs, training losses and
+planned actions of a seeded debug-size agent on ``cartpole-balance``, so that the multi-task code shows it leaves
+the one-task case unchanged (and that checkpoints of one-task runs still load: the same parameters).
+
+Regenerate after an intended change with ``RECEDE_REGEN_GOLDEN=1 python -m pytest tests/test_tdmpc2_golden.py``
+and review the diff of ``tests/golden/tdmpc2_single_task.json``. ``RECEDE_GOLDEN_EXACT=1`` compares the numbers
+bit for bit (same machine and torch build as the file was written with).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from recede.algos import TDMPC2, tdmpc2_preset
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+PATH = Path(__file__).parent / "golden" / "tdmpc2_single_task.json"
+REGEN = os.environ.get("RECEDE_REGEN_GOLDEN") == "1"
+EXACT = os.environ.get("RECEDE_GOLDEN_EXACT") == "1"
+
+
+def _values(x: torch.Tensor) -> dict:
+    return {"shape": list(x.shape), "values": x.detach().double().reshape(-1).tolist()}
+
+
+def _outputs(model) -> dict:
+    """The model's heads on fixed inputs."""
+    g = torch.Generator().manual_seed(3)
+    obs = torch.randn(3, model.config.obs_dim, generator=g)
+    action = torch.rand(3, model.config.action_dim, generator=g) * 2 - 1
+    z = model.encode(obs)
+    mu, sample, log_prob = model.pi(z, torch.Generator().manual_seed(4))
+    out = {"z": z, "next_z": model.step(z, action), "reward": model.reward(z, action, None), "value": model.value(z),
+           "q": model.q_values(z, action), "target_q": model.q_values(z, action, target=True),
+           "pi_mean": mu, "pi_sample": sample, "pi_log_prob": log_prob}
+    if model.config.episodic:
+        out["termination_logits"] = model.termination_logits(z)
+    return {k: _values(v) for k, v in out.items()}
+
+
+LOSS_KEYS = ("consistency_loss", "reward_loss", "value_loss", "termination_loss", "pi_loss", "pi_entropy", "q_scale",
+             "loss", "grad_norm")
+
+
+def _record() -> dict:
+    torch.manual_seed(0)
+    cfg = tdmpc2_preset("cartpole-balance", "debug", steps=40, seed_steps=40, max_episode_steps=20)
+    agent = TDMPC2("cartpole-balance", config=cfg)
+    params = {k: list(v.shape) for k, v in agent.model.state_dict().items()}
+    with torch.no_grad():
+        initial = _outputs(agent.model)
+    rows = agent.learn()  # 40 random steps, then 40 updates at once
+    last = [r for r in rows if r["kind"] != "eval"][-1]
+    row = {k: last[k] for k in LOSS_KEYS if k in last and k != "q_scale"}
+    final_eval = [r["ret"] for r in rows if r["kind"] == "eval"]
+    updates = [{k: u[k] for k in LOSS_KEYS if k in u} for u in (agent.update() for _ in range(3))]
+    with torch.no_grad():
+        trained = _outputs(agent.model)
+    env = agent.make_env()
+    obs, _ = env.reset(seed=5)
+    agent.reset(0)
+    plans = []
+    for _ in range(3):
+        result = agent.mpc.plan(np.asarray(obs, dtype=np.float32))
+        explored = agent.act(obs, explore=True)
+        plans.append({"actions": _values(result.actions), "predicted_return": _values(result.predicted_return),
+                      "std": _values(result.plan.state.std), "explored": explored.astype(float).tolist()})
+        obs, *_ = env.step(explored)
+    return {"problem": "TDMPC2 debug preset on cartpole-balance, seed 0, steps=seed_steps=40, max_episode_steps=20",
+            "parameters": params, "initial": initial, "first_row_losses": row, "updates": updates,
+            "final_eval": final_eval, "trained": trained, "plans": plans, "evaluate": list(agent.evaluate(1, seed=7).returns)}
+
+
+def _compare(got, want, where: str) -> None:
+    if isinstance(want, dict) and set(want) == {"shape", "values"}:
+        assert got["shape"] == want["shape"], f"{where}: shape {got['shape']} != golden {want['shape']}"
+        _compare(got["values"], want["values"], where)
+    elif isinstance(want, dict):
+        assert set(got) == set(want), f"{where}: keys {sorted(got)} != golden {sorted(want)}"
+        for k in want:
+            _compare(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list) and want and isinstance(want[0], float):
+        g, w = torch.tensor(got, dtype=torch.float64), torch.tensor(want, dtype=torch.float64)
+        if EXACT:
+            assert torch.equal(g, w), f"{where}: not bit-identical: {got} != {want}"
+        else:
+            torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-6, msg=lambda m: f"{where}: {m}")
+    elif isinstance(want, list):
+        assert len(got) == len(want), f"{where}: {len(got)} items != golden {len(want)}"
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            _compare(g, w, f"{where}[{i}]")
+    elif isinstance(want, float):
+        _compare([float(got)], [want], where)
+    else:
+        assert got == want, f"{where}: {got!r} != golden {want!r}"
+
+
+def test_one_task_tdmpc2_matches_its_golden_file():
+    got = json.loads(json.dumps(_record()))
+    if REGEN:
+        PATH.parent.mkdir(exist_ok=True)
+        tmp = PATH.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(got, indent=1) + "\n")
+        tmp.replace(PATH)
+        pytest.skip(f"regenerated {PATH.name}")
+    if not PATH.exists():
+        pytest.fail(f"{PATH} is missing: run RECEDE_REGEN_GOLDEN=1 python -m pytest {Path(__file__).name}")
+    _compare(got, json.loads(PATH.read_text()), "tdmpc2")
