@@ -3,7 +3,7 @@ planned actions of a seeded debug-size agent on ``cartpole-balance``, so that th
 the one-task case unchanged (and that checkpoints of one-task runs still load: the same parameters).
 
 Regenerate after an intended change with ``RECEDE_REGEN_GOLDEN=1 python -m pytest tests/test_tdmpc2_golden.py``
-and review the diff of ``tests/golden/tdmpc2_single_task.json``. ``RECEDE_GOLDEN_EXACT=1`` compares the numbers
+and review the diff of ``tests/golden/tdmpc2_single_task*.json``. ``RECEDE_GOLDEN_EXACT=1`` compares the numbers
 bit for bit (same machine and torch build as the file was written with).
 """
 
@@ -21,7 +21,10 @@ from recede.algos import TDMPC2, tdmpc2_preset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-PATH = Path(__file__).parent / "golden" / "tdmpc2_single_task.json"
+GOLDEN = Path(__file__).parent / "golden"
+# cartpole-balance: one action dim, episodic (a termination head); dmc:reacher-easy: two action dims, action
+# repeat 2, no termination head
+ENVS = {"cartpole-balance": "tdmpc2_single_task.json", "dmc:reacher-easy": "tdmpc2_single_task_reacher.json"}
 REGEN = os.environ.get("RECEDE_REGEN_GOLDEN") == "1"
 EXACT = os.environ.get("RECEDE_GOLDEN_EXACT") == "1"
 
@@ -49,10 +52,10 @@ LOSS_KEYS = ("consistency_loss", "reward_loss", "value_loss", "termination_loss"
              "loss", "grad_norm")
 
 
-def _record() -> dict:
+def _record(env_name: str) -> dict:
     torch.manual_seed(0)
-    cfg = tdmpc2_preset("cartpole-balance", "debug", steps=40, seed_steps=40, max_episode_steps=20)
-    agent = TDMPC2("cartpole-balance", config=cfg)
+    cfg = tdmpc2_preset(env_name, "debug", steps=40, seed_steps=40, max_episode_steps=20)
+    agent = TDMPC2(env_name, config=cfg)
     params = {k: list(v.shape) for k, v in agent.model.state_dict().items()}
     with torch.no_grad():
         initial = _outputs(agent.model)
@@ -73,9 +76,10 @@ def _record() -> dict:
         plans.append({"actions": _values(result.actions), "predicted_return": _values(result.predicted_return),
                       "std": _values(result.plan.state.std), "explored": explored.astype(float).tolist()})
         obs, *_ = env.step(explored)
-    return {"problem": "TDMPC2 debug preset on cartpole-balance, seed 0, steps=seed_steps=40, max_episode_steps=20",
+    return {"problem": f"TDMPC2 debug preset on {env_name}, seed 0, steps=seed_steps=40, max_episode_steps=20",
             "parameters": params, "initial": initial, "first_row_losses": row, "updates": updates,
-            "final_eval": final_eval, "trained": trained, "plans": plans, "evaluate": list(agent.evaluate(1, seed=7).returns)}
+            "final_eval": final_eval, "trained": trained, "plans": plans,
+            "evaluate": list(agent.evaluate(1, seed=7).returns)}
 
 
 def _compare(got, want, where: str) -> None:
@@ -102,14 +106,18 @@ def _compare(got, want, where: str) -> None:
         assert got == want, f"{where}: {got!r} != golden {want!r}"
 
 
-def test_one_task_tdmpc2_matches_its_golden_file():
-    got = json.loads(json.dumps(_record()))
+@pytest.mark.parametrize("env_name", sorted(ENVS))
+def test_one_task_tdmpc2_matches_its_golden_file(env_name):
+    if env_name.startswith("dmc:"):
+        pytest.importorskip("dm_control")
+    path = GOLDEN / ENVS[env_name]
+    got = json.loads(json.dumps(_record(env_name)))
     if REGEN:
-        PATH.parent.mkdir(exist_ok=True)
-        tmp = PATH.with_suffix(".json.tmp")
+        GOLDEN.mkdir(exist_ok=True)
+        tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(got, indent=1) + "\n")
-        tmp.replace(PATH)
-        pytest.skip(f"regenerated {PATH.name}")
-    if not PATH.exists():
-        pytest.fail(f"{PATH} is missing: run RECEDE_REGEN_GOLDEN=1 python -m pytest {Path(__file__).name}")
-    _compare(got, json.loads(PATH.read_text()), "tdmpc2")
+        tmp.replace(path)
+        pytest.skip(f"regenerated {path.name}")
+    if not path.exists():
+        pytest.fail(f"{path} is missing: run RECEDE_REGEN_GOLDEN=1 python -m pytest {Path(__file__).name}")
+    _compare(got, json.loads(path.read_text()), env_name)
