@@ -54,7 +54,8 @@ LOSS_KEYS = ("consistency_loss", "reward_loss", "value_loss", "termination_loss"
 
 def _record(env_name: str) -> dict:
     torch.manual_seed(0)
-    cfg = tdmpc2_preset(env_name, "debug", steps=40, seed_steps=40, max_episode_steps=20)
+    steps = 80 if env_name.startswith("dmc:") else 40  # 40 agent steps (dmc: action repeat 2)
+    cfg = tdmpc2_preset(env_name, "debug", steps=steps, seed_steps=40, max_episode_steps=20)
     agent = TDMPC2(env_name, config=cfg)
     params = {k: list(v.shape) for k, v in agent.model.state_dict().items()}
     with torch.no_grad():
@@ -76,7 +77,8 @@ def _record(env_name: str) -> dict:
         plans.append({"actions": _values(result.actions), "predicted_return": _values(result.predicted_return),
                       "std": _values(result.plan.state.std), "explored": explored.astype(float).tolist()})
         obs, *_ = env.step(explored)
-    return {"problem": f"TDMPC2 debug preset on {env_name}, seed 0, steps=seed_steps=40, max_episode_steps=20",
+    return {"problem": f"TDMPC2 debug preset on {env_name}, seed 0, 40 agent steps, seed_steps=40, "
+                       "max_episode_steps=20",
             "parameters": params, "initial": initial, "first_row_losses": row, "updates": updates,
             "final_eval": final_eval, "trained": trained, "plans": plans,
             "evaluate": list(agent.evaluate(1, seed=7).returns)}
