@@ -136,8 +136,8 @@ def test_losses_bootstrap_from_targets_only_where_not_terminated(monkeypatch):
     terminated[-1, :2] = True  # rows 0, 1 end in a termination; rows 2, 3 are truncated there
     real = m.q_values
 
-    def fake_q(z, a, *, target=False, heads=None):
-        out = real(z, a, target=target, heads=heads)
+    def fake_q(z, a, *, target=False, heads=None, task=None):
+        out = real(z, a, target=target, heads=heads, task=task)
         return torch.full_like(out, 5.0) if target else out
 
     monkeypatch.setattr(m, "q_values", fake_q)

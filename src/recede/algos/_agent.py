@@ -94,6 +94,21 @@ class Agent(abc.ABC):
         """The ``recede.envs`` name of the task."""
         return str(self.config.env)
 
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        """The ``recede.envs`` names of the tasks the agent acts in (one for most agents; a multi-task TD-MPC2
+        has several, each reached through :meth:`for_task`)."""
+        return (self.env_name,)
+
+    def for_task(self, task: int | str) -> Agent:
+        """The agent of one of :attr:`tasks` (a name or an index); an agent of one task is its own."""
+        tasks = self.tasks
+        if task in tasks:
+            return self
+        if isinstance(task, int) and not isinstance(task, bool) and 0 <= task < len(tasks):
+            return self
+        raise ValueError(f"unknown task {task!r}; this agent's tasks: {', '.join(tasks)}")
+
     @abc.abstractmethod
     def make_env(self, *, render_mode: str | None = None) -> Any:
         """A fresh env of the task with the run's own settings (action repeat, time limit)."""
@@ -218,11 +233,20 @@ def default_run_dir(algo: str, env: str) -> str:
 
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """A run's metric rows (``kind="eval"`` rows are evaluations) -> episodes, final and best training return,
-    the last evaluation's return, env steps."""
+    the last evaluation's return, env steps. Rows of a multi-task run (a ``task`` column on its evaluations): also
+    ``eval_returns`` ``{task: its last evaluation}``, and ``eval_return`` is their mean."""
     train = [r for r in rows if r.get("kind") != "eval"]
     evals = [r for r in rows if r.get("kind") == "eval"]
     rets = [float(r["ret"]) for r in train]
-    return {"episodes": len(train), "final_return": rets[-1] if rets else math.nan,
-            "best_return": max(rets) if rets else math.nan,
-            "eval_return": float(evals[-1]["ret"]) if evals else math.nan,
-            "env_steps": int(rows[-1]["env_steps"]) if rows else 0}
+    out = {"episodes": len(train), "final_return": rets[-1] if rets else math.nan,
+           "best_return": max(rets) if rets else math.nan,
+           "eval_return": float(evals[-1]["ret"]) if evals else math.nan,
+           "env_steps": int(rows[-1]["env_steps"]) if rows else 0}
+    by_task: dict[str, float] = {}
+    for r in evals:  # a multi-task run's rows name their task: the last evaluation of each
+        if r.get("task") is not None:
+            by_task[str(r["task"])] = float(r["ret"])
+    if by_task:
+        out["eval_return"] = float(np.mean(list(by_task.values())))
+        out["eval_returns"] = by_task
+    return out

@@ -176,41 +176,53 @@ class StepBudgetAgent(OnlineAgent):
         return self.metrics
 
     def _final_evaluation(self, callback: Callback | None) -> None:
-        """The evaluation that ends training (``final_eval_episodes`` noise-free episodes), logged as an eval row."""
+        """The evaluation that ends training (``final_eval_episodes`` noise-free episodes), logged as an eval row;
+        an agent of several tasks evaluates each (:meth:`for_task`), one row per task with its name in ``task``."""
         n = self.config.final_eval_episodes
-        if callback is not None:
-            callback({"event": "final_eval_start", "episodes": n, "limit": self.episode_limit})
         step = None if callback is None else (
             lambda ep, t, ret: callback({"event": "eval_step", "episode": ep, "t": t, "return": ret}))
-        rets = list(self.evaluate(n, seed=1_000_000, callback=step).returns)
-        erow = dict(episode=max(self.episodes_done - 1, 0), kind="eval", ret=float(np.mean(rets)), length=0,
-                    env_steps=self.env_steps, agent_steps=self.agent_steps, eval_episodes=n, final=True)
+        rows = []
+        for name in self.tasks:
+            agent = self.for_task(name)
+            if callback is not None:
+                callback({"event": "final_eval_start", "episodes": n, "limit": agent.episode_limit,
+                          **({"task": name} if len(self.tasks) > 1 else {})})
+            rets = list(agent.evaluate(n, seed=1_000_000, callback=step).returns)
+            erow = dict(episode=max(self.episodes_done - 1, 0), kind="eval", ret=float(np.mean(rets)), length=0,
+                        env_steps=self.env_steps, agent_steps=self.agent_steps, eval_episodes=n, final=True)
+            if len(self.tasks) > 1:
+                erow["task"] = name
+            rows.append(erow)
         self._final_eval_at = self.env_steps
-        self._log(erow)
+        for erow in rows:
+            self._log(erow)
         if self.run is not None:
             self._checkpoint()
         if callback is not None:
-            callback({"event": "eval", **erow})
+            for erow in rows:
+                callback({"event": "eval", **erow})
 
     # ------------------------------------------------------------------------------------ an episode
-    def _start_episode(self, index: int, kind: str) -> tuple[Any, np.random.Generator, Any]:
+    def _start_episode(self, index: int, kind: str, info: dict[str, Any] | None = None
+                       ) -> tuple[Any, np.random.Generator, Any]:
         """Reset the env and the agent for episode ``index`` and open its replay writer: ``(obs, rng, writer)``.
 
         Seeds follow the episodes stored (interrupted ones included), so a resumed run draws fresh ones;
-        ``rng`` draws the random actions of seed episodes.
+        ``rng`` draws the random actions of seed episodes. ``info`` goes into the episode's stored ``info``
+        beside its kind and number (e.g. a multi-task run's ``task``).
         """
         c = self.config
         draw = len(self.buffer)
         obs, _ = self.env.reset(seed=c.seed * 100_003 + draw)
         rng = np.random.default_rng([c.seed, draw])
         self.reset(c.seed * 1_000 + draw)
-        return obs, rng, self.buffer.start_episode(obs, info={"kind": kind, "episode": index})
+        return obs, rng, self.buffer.start_episode(obs, info={"kind": kind, "episode": index, **(info or {})})
 
     def _env_step(self, writer: Any, action: np.ndarray, t: int, steps: int) -> tuple[Any, float, bool, bool]:
         """Step the env with ``action`` (the episode's step ``t``, from 1) and write the transition, cut at the
         episode limit and at ``steps`` env steps: ``(obs, reward, done, out_of_budget)``."""
         obs, reward, terminated, truncated, _ = self.env.step(action)
-        out_of_budget = (self.agent_steps + t) * self.action_repeat >= steps
+        out_of_budget = self.env_steps + t * self.action_repeat >= steps
         truncated = bool(truncated) or t >= self.episode_limit or out_of_budget
         writer.add(action, float(reward), obs, bool(terminated), truncated, flush=self.run is not None)
         return obs, float(reward), bool(terminated) or truncated, out_of_budget
@@ -219,7 +231,7 @@ class StepBudgetAgent(OnlineAgent):
         """Tell ``callback`` that episode ``index`` reached step ``t`` with return ``total``."""
         if callback is not None:
             callback({"event": "step", "episode": index, "t": t, "return": total,
-                      "env_steps": (self.agent_steps + t) * self.action_repeat})
+                      "env_steps": self.env_steps + t * self.action_repeat})
 
     # ------------------------------------------------------------------------------------ persistence
     @abc.abstractmethod

@@ -125,7 +125,9 @@ class Transitions:
 @dataclass(frozen=True)
 class Sequences:
     """A batch of sequences of length ``T``: ``obs [B, T+1, ...]``, ``action [B, T, A]``, ``reward [B, T]``,
-    ``terminated [B, T]``.
+    ``terminated [B, T]``; ``episode [B]``: the index (in the buffer's ``episodes``) of the episode each chunk
+    comes from (``None`` where the sequences were made elsewhere), so that a chunk's episode ``info`` (e.g. its
+    task) can be looked up.
 
     Alignment (the episode's own): ``action[:, t]`` was taken in ``obs[:, t]``; ``reward[:, t]`` and
     ``terminated[:, t]`` came with the step it caused, whose observation is ``obs[:, t + 1]``. A model
@@ -135,6 +137,7 @@ class Sequences:
     action: np.ndarray
     reward: np.ndarray
     terminated: np.ndarray
+    episode: np.ndarray | None = None
 
 
 class EpisodeWriter:
@@ -325,7 +328,8 @@ class ReplayBuffer:
         """
         if length < 1 or batch_size < 1:
             raise ValueError(f"batch_size and length must be >= 1, got {batch_size}, {length}")
-        eps = [e for e in self.episodes if len(e) >= length]
+        index = [i for i, e in enumerate(self.episodes) if len(e) >= length]
+        eps = [self.episodes[i] for i in index]
         if not eps:
             raise ValueError(f"no stored episode has {length} steps")
         windows = np.array([len(e) - length + 1 for e in eps], dtype=np.float64)
@@ -338,4 +342,5 @@ class ReplayBuffer:
             act.append(e.action[s : s + length])
             rew.append(e.reward[s : s + length])
             term.append(e.terminated[s : s + length])
-        return Sequences(np.stack(obs), np.stack(act), np.stack(rew), np.stack(term))
+        return Sequences(np.stack(obs), np.stack(act), np.stack(rew), np.stack(term),
+                         np.asarray(index, dtype=np.int64)[which])

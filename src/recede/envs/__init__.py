@@ -18,6 +18,9 @@ Registered names:
 - ``tictactoe``, ``connect4``: two-player board games (self-play); ``Hopper-v5``, ``HalfCheetah-v5``,
   ``Walker2d-v5``, ``Ant-v5``: Gymnasium's MuJoCo tasks.
 
+Padding (tasks of different embodiments in one model): :class:`ZeroPadObservation` zero-pads vector observations,
+:class:`PadAction` takes larger actions and passes the env its own first dims; ``pad_env(env, obs_dim=, action_dim=)``.
+
 Pixels: ``make("dmc:cartpole-swingup", pixels=64)`` observes the task as ``[3, 64, 64]`` uint8 frames
 (channels first) with PlaNet's action repeat for the domain (cartpole 8, reacher 4, cheetah 4, finger 2,
 cup 4, walker 2, others 2); ``action_repeat=`` overrides it, ``render_mode="rgb_array"`` still gives
@@ -38,6 +41,7 @@ from recede.envs._cartpole import (
     CartPoleBalanceEnv,
     CartPoleSwingUpEnv,
 )
+from recede.envs._padding import PadAction, ZeroPadObservation, pad_env
 from recede.envs._pendulum_pixels import PENDULUM_PIXELS_ID, PendulumPixelsEnv
 from recede.envs._pixels import RenderBackendError
 from recede.envs._registry import EnvEntry, make, names, register
@@ -54,6 +58,9 @@ __all__ = [
     "PendulumPixelsEnv",
     "PENDULUM_PIXELS_ID",
     "RenderBackendError",
+    "ZeroPadObservation",
+    "PadAction",
+    "pad_env",
 ]
 
 

@@ -33,10 +33,11 @@ from recede.models._ensemble import (  # noqa: E402
 
 __all__ += ["EnsembleModel", "FitReport", "ObservationReward", "known_reward", "PROPAGATIONS"]
 
-from recede.models._tdmpc2 import TDMPC2_SIZES, TDMPC2Model, TDMPC2ModelConfig  # noqa: E402
+from recede.models._tdmpc2 import TDMPC2_SIZES, TDMPC2Model, TDMPC2ModelConfig, TDMPC2TaskModel  # noqa: E402
 from recede.models._tdmpc2_layers import QEnsemble, SimNorm, TwoHot, symexp, symlog  # noqa: E402
 
-__all__ += ["TDMPC2Model", "TDMPC2ModelConfig", "TDMPC2_SIZES", "SimNorm", "QEnsemble", "TwoHot", "symlog", "symexp"]
+__all__ += ["TDMPC2Model", "TDMPC2ModelConfig", "TDMPC2TaskModel", "TDMPC2_SIZES",
+            "SimNorm", "QEnsemble", "TwoHot", "symlog", "symexp"]
 
 from recede.models._muzero import (  # noqa: E402
     MuZeroNet,

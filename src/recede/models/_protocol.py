@@ -5,7 +5,7 @@ tensor carries arbitrary leading batch dimensions ``[...]``; during imagination 
 them with leading dims ``[B, N, P]`` (problems, candidates, particles). A state may be a tensor
 ``[..., S]`` or any structure (dict, tuple, dataclass-free pytree) of tensors with the same leading dims.
 
-Optional capabilities (``value``, ``terminated``, ``uncertainty``, ``policy``) are ``None`` on the base
+Optional capabilities (``value``, ``terminated``, ``uncertainty``, ``policy``, ``action_mask``) are ``None`` on the base
 class; a model that has one defines the method. Consumers test ``model.value is not None`` once, when
 they are built, so that the hot loop has no branches.
 """
@@ -36,12 +36,17 @@ class WorldModel(torch.nn.Module):
     - ``uncertainty(state, action) -> [...]``: epistemic uncertainty of the step (e.g. ensemble
       disagreement), penalised by the objective.
     - ``policy(state, generator) -> action [..., A]``: a sample from a proposal policy.
+    - ``action_mask(state) -> [..., A]``: which action dims the model acts through in ``state``: 1 for a dim in
+      use, 0 for one that must stay exactly zero (the padding of a smaller embodiment in a multi-task model).
+      Planners that support masks (:class:`~recede.planners.MPPI`) keep those dims at zero in every sample; the
+      others refuse such a model.
     """
 
     value: Callable[[State], torch.Tensor] | None = None
     terminated: Callable[[State], torch.Tensor] | None = None
     uncertainty: Callable[[State, torch.Tensor], torch.Tensor] | None = None
     policy: Callable[..., torch.Tensor] | None = None
+    action_mask: Callable[[State], torch.Tensor] | None = None
 
     def encode(self, obs: torch.Tensor) -> State:
         """Observation ``[..., *obs_shape]`` -> latent state with the same leading dims."""

@@ -110,6 +110,7 @@ class Objective:
             raise TypeError(f"terminal_value must be True, False or a callable, got {terminal_value!r}")
         self._terminated = getattr(model, "terminated", None)
         self._uncertainty = getattr(model, "uncertainty", None) if uncertainty_penalty > 0 else None
+        self._action_mask = getattr(model, "action_mask", None)
         rollout = self._rollout_returns if precision == "float32" else self._autocast(self._rollout_returns)
         self._returns = torch.compile(rollout) if compile else rollout
         self.compiled = compile
@@ -222,7 +223,9 @@ class Objective:
 class BoundObjective:
     """An :class:`Objective` with its start states fixed: ``f(actions [B,N,H,A]) -> returns [B,N]``.
 
-    This is all a shooting planner sees. ``horizon`` and ``batch_size`` let planners check their settings.
+    This is all a shooting planner sees. ``horizon`` and ``batch_size`` let planners check their settings;
+    ``action_mask`` is ``None``, or ``[B, A]`` where the model has that capability: 1 for an action dim in use,
+    0 for one to keep at exactly zero in every candidate (the padding of a smaller embodiment).
     """
 
     def __init__(self, objective: Objective, state: State) -> None:
@@ -230,6 +233,13 @@ class BoundObjective:
         self.state = state
         self.horizon = objective.horizon
         self.batch_size = leading_shape(state)[0]
+        self.action_mask: torch.Tensor | None = None
+        if objective._action_mask is not None:
+            mask = objective._action_mask(state)
+            if mask.dim() != 2 or mask.shape[0] != self.batch_size:
+                raise ValueError(f"model.action_mask(state) must be [B, A] for B={self.batch_size} start states, "
+                                 f"got {tuple(mask.shape)}")
+            self.action_mask = mask
 
     def __call__(self, actions: torch.Tensor) -> torch.Tensor:
         return self.objective.returns(self.state, actions)

@@ -83,6 +83,9 @@ class ShootingPlanner:
     """
 
     _std_name = "init_std"  # what a subclass's constructor calls ``init_std``, for its error messages
+    #: whether :meth:`plan` keeps the objective's ``action_mask`` (dims to hold at zero); one that does not refuses
+    #: an objective that has a mask, rather than plan actions the model never acts through
+    masks_actions = False
 
     def __init__(
         self,
@@ -153,6 +156,22 @@ class ShootingPlanner:
             eps.mul_(scales.to(eps)[None, :, None, None])
         return torch.addcmul(mean[:, None], std[:, None], eps, out=eps).clamp_(low, high)
 
+    def _action_mask(self, objective: Objective, like: torch.Tensor) -> torch.Tensor | None:
+        """The objective's action mask as ``[B, 1, A]`` (broadcasts over ``[B, H, A]``; ``[:, None]`` over
+        ``[B, N, H, A]``), or ``None``; a masked dim whose bounds exclude 0 raises."""
+        mask = getattr(objective, "action_mask", None)
+        if mask is None:
+            return None
+        mask = mask.to(like)
+        if mask.shape != (like.shape[0], self.action_dim):
+            raise ValueError(f"action_mask must be [B, A] = {(like.shape[0], self.action_dim)}, "
+                             f"got {tuple(mask.shape)}")
+        low, high = self._bounds(like)
+        if bool(((mask == 0) & ((low > 0) | (high < 0))).any()):
+            raise ValueError(f"action_mask holds action dims at 0, outside the bounds [{low.tolist()}, "
+                             f"{high.tolist()}]")
+        return mask[:, None, :]
+
     def _finite_or(self, actions: torch.Tensor, fallback: torch.Tensor) -> torch.Tensor:
         """Guarantee that no non-finite value reaches an action: replace it with ``fallback``'s."""
         return self.clip(torch.where(torch.isfinite(actions), actions, fallback))
@@ -191,6 +210,9 @@ class ShootingPlanner:
         if not callable(objective):
             raise TypeError("objective must be callable actions[B,N,H,A] -> returns[B,N], "
                             f"got {type(objective).__name__}")
+        if getattr(objective, "action_mask", None) is not None and not self.masks_actions:
+            raise ValueError(f"{type(self).__name__} does not keep an action mask (the objective's model holds some "
+                             "action dims at zero, e.g. one task of a multi-task TD-MPC2); plan with MPPI")
         h = getattr(objective, "horizon", self.horizon)
         if h != self.horizon:
             raise ValueError(f"the objective's horizon ({h}) differs from the planner's horizon ({self.horizon})")

@@ -82,9 +82,15 @@ class MPPI(ShootingPlanner):
         execute: what the plan's ``action``/``actions`` are: ``"mean"``, the weighted mean (MPPI), or
             ``"sample"``, one candidate of the last iteration drawn with probability equal to its weight
             (TD-MPC2 acts so). The warm start (``state``) is the weighted mean either way.
+
+    Action masks: where the objective has an ``action_mask [B, A]`` (its model's capability, e.g. one task of a
+    multi-task TD-MPC2), every candidate (Gaussian and policy samples), the mean and the std are multiplied by it
+    in every iteration, as TD-MPC2's multi-task planner does: a masked dim is exactly 0 in every sample, in the
+    plan and in its std (so exploration noise scaled by the std leaves it at 0 too).
     """
 
     _std_name = "noise_std"
+    masks_actions = True
 
     def __init__(
         self,
@@ -131,6 +137,9 @@ class MPPI(ShootingPlanner):
         """Search: ``objective(actions [B,N,H,A]) -> [B,N]`` from warm start ``state`` (mean/std ``[B,H,A]``)."""
         b, mean = self._check(objective, state)
         std = state.std
+        mask = self._action_mask(objective, mean)  # [B, 1, A] or None
+        if mask is not None:
+            mean, std = mean * mask, std * mask
         fixed = None
         if self.policy_samples:
             propose = getattr(objective, "propose", None)
@@ -144,6 +153,8 @@ class MPPI(ShootingPlanner):
             samples = self._gaussian(mean, std, n)
             if fixed is not None:
                 samples = torch.cat([fixed, samples], dim=1)
+            if mask is not None:
+                samples = samples * mask[:, None]
             returns = self._evaluate(objective, samples)
             nonfinite += (returns == float("-inf")).sum(dim=1)
             if self.elites is not None:
@@ -155,6 +166,8 @@ class MPPI(ShootingPlanner):
             if self.update_std:
                 var = (w[:, :, None, None] * (samples - mean[:, None]) ** 2).sum(dim=1)
                 std = var.sqrt().clamp(self.std_min, self.std_max)
+            if mask is not None:
+                mean, std = mean * mask, std * mask
             predicted = (w * torch.where(torch.isfinite(returns), returns, torch.zeros_like(returns))).sum(dim=1)
             predicted = torch.where(torch.isfinite(returns).any(dim=1), predicted,
                                     torch.full_like(predicted, float("-inf")))

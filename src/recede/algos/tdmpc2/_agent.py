@@ -29,21 +29,30 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from recede.algos._agent import check_finite_losses, summary
+from recede.algos._agent import Agent, check_finite_losses, summary
 from recede.algos._online import Callback, StepBudgetAgent, env_limits
 from recede.algos._run import register_recipe
-from recede.algos.tdmpc2._config import TDMPC2Config, _make_env, heuristic_discount, tdmpc2_planner, tdmpc2_preset
+from recede.algos.tdmpc2._config import (
+    TDMPC2Config,
+    _make_env,
+    heuristic_discount,
+    task_names,
+    tdmpc2_planner,
+    tdmpc2_preset,
+)
 from recede.algos.tdmpc2._losses import RunningScale, policy_loss, tdmpc2_losses
 from recede.control import MPC
 from recede.data import ReplayBuffer
+from recede.envs import pad_env
 from recede.models._tdmpc2 import TDMPC2_SIZES, TDMPC2Model, TDMPC2ModelConfig
 
-__all__ = ["TDMPC2", "summary"]
+__all__ = ["TDMPC2", "TDMPC2Task", "summary"]
 
 
 # ------------------------------------------------------------------------------------------------ agent
@@ -74,29 +83,57 @@ class TDMPC2(StepBudgetAgent):
                                          missing="TDMPC2: pass a recede.envs name (env=...) or a config",
                                          run_dir=run_dir, resume=resume, tensorboard=tensorboard, preset=preset)
         env_name = c.env
+        self._tasks = task_names(env_name)
+        n = len(self.tasks)
+        if n > 1 and self.env is not None:
+            raise ValueError("TDMPC2: a multi-task run builds its envs from their names; pass env names, not an env")
+        repeats = c.action_repeat if isinstance(c.action_repeat, (list, tuple)) else [c.action_repeat] * n
         if self.env is None:
-            self.env = _make_env(env_name, c.action_repeat)
+            envs = [_make_env(name, r) for name, r in zip(self.tasks, repeats, strict=True)]
+        else:
+            envs = [self.env]
         self.device = torch.device(device)
-        space = self.env.action_space
-        if not (np.allclose(space.low, -1) and np.allclose(space.high, 1)):
-            raise ValueError(f"TDMPC2 needs actions in [-1, 1]; {env_name} has [{space.low}, {space.high}] "
-                             f"(wrap it with gymnasium.wrappers.RescaleAction)")
-        self.obs_dim = int(np.prod(self.env.observation_space.shape))
-        self.action_dim = int(np.prod(space.shape))
-        self.action_repeat, self.episode_limit = env_limits(self.env, c.max_episode_steps)
-        if c.action_repeat is not None and c.action_repeat != self.action_repeat:
-            raise ValueError(f"action_repeat={c.action_repeat} in the config, but the env given repeats "
-                             f"{self.action_repeat}; build the env with the same action repeat")
-        self.discount = c.discount if c.discount is not None else heuristic_discount(self.episode_limit)
-        self.seed_steps = c.seed_steps if c.seed_steps is not None else max(1000, 5 * self.episode_limit)
-        episodic = c.episodic if c.episodic is not None else not env_name.startswith("dmc:")
+        for name, e in zip(self.tasks, envs, strict=True):
+            space = e.action_space
+            if not (np.allclose(space.low, -1) and np.allclose(space.high, 1)):
+                raise ValueError(f"TDMPC2 needs actions in [-1, 1]; {name} has [{space.low}, {space.high}] "
+                                 f"(wrap it with gymnasium.wrappers.RescaleAction)")
+        #: each task's own observation and action sizes; the model sees the largest (the rest zero-padded)
+        self.obs_dims = tuple(int(np.prod(e.observation_space.shape)) for e in envs)
+        self.action_dims = tuple(int(np.prod(e.action_space.shape)) for e in envs)
+        self.obs_dim, self.action_dim = max(self.obs_dims), max(self.action_dims)
+        limits = [env_limits(e, c.max_episode_steps) for e in envs]
+        self.action_repeats = tuple(r for r, _ in limits)
+        self.episode_limits = tuple(lim for _, lim in limits)
+        for want, got in zip(repeats, self.action_repeats, strict=True):
+            if want is not None and want != got:
+                raise ValueError(f"action_repeat={want} in the config, but the env given repeats "
+                                 f"{got}; build the env with the same action repeat")
+        # one discount per task, from its episode length (TD-MPC2's per-task discount)
+        self.discounts = tuple(c.discount if c.discount is not None else heuristic_discount(lim)
+                               for lim in self.episode_limits)
+        self.seed_steps = (c.seed_steps if c.seed_steps is not None
+                           else sum(max(1000, 5 * lim) for lim in self.episode_limits))
+        episodic = c.episodic if c.episodic is not None else any(not t.startswith("dmc:") for t in self.tasks)
+        size = dict(TDMPC2_SIZES[c.size])
+        if c.task_dim is not None:
+            size["task_dim"] = c.task_dim
+        multi = dict(tasks=self.tasks, action_dims=self.action_dims if c.action_mask else ()) if n > 1 else {}
         self.model_config = TDMPC2ModelConfig(obs_dim=self.obs_dim, action_dim=self.action_dim, episodic=episodic,
-                                              **TDMPC2_SIZES[c.size])
+                                              **multi, **size)
         self.model = TDMPC2Model(self.model_config, device=self.device, seed=c.seed)
         self.model.eval()
-        self.planner = tdmpc2_planner(c, self.action_dim)
-        self.mpc = MPC(self.model, self.planner, discount=self.discount, compile=c.compile, device=self.device,
-                       precision=c.precision)
+        if n > 1:  # every task seen through the largest sizes
+            envs = [pad_env(e, obs_dim=self.obs_dim, action_dim=self.action_dim) for e in envs]
+        self.envs = tuple(envs)
+        # one planner and one MPC per task: each its own warm start, discount and (through the model's task view)
+        # task embedding and action mask
+        self.planners = tuple(tdmpc2_planner(c, self.action_dim) for _ in self.tasks)
+        self.mpcs = tuple(MPC(self.model.for_task(i), planner, discount=self.discounts[i], compile=c.compile,
+                              device=self.device, precision=c.precision) for i, planner in enumerate(self.planners))
+        self._masks = [None if not (n > 1 and c.action_mask) else (np.arange(self.action_dim) < a).astype(np.float32)
+                       for a in self.action_dims]
+        self._set_task(0)
         self.optim = torch.optim.Adam([
             {"params": self.model.encoder_parameters(), "lr": c.lr * c.enc_lr_scale},
             {"params": self.model.model_parameters(), "lr": c.lr},
@@ -111,43 +148,109 @@ class TDMPC2(StepBudgetAgent):
         self._gen.manual_seed(c.seed + 17)
         self._noise = torch.Generator(device=self.device)
         self._losses = self._compiled_losses() if c.compile else tdmpc2_losses
+        self._discount_t = torch.tensor(self.discounts, dtype=torch.float32, device=self.device)
         self.buffer = ReplayBuffer(None if self.run is None else self.run.replay_dir)
+        extra = {} if n == 1 else {"tasks": list(self.tasks), "discounts": list(self.discounts),
+                                   "obs_dims": list(self.obs_dims), "action_dims": list(self.action_dims)}
         self._start_run(resume, {"algo": "tdmpc2", "env": env_name, "config": c.to_dict(),
                                  "model": self.model_config.to_dict(), "discount": self.discount,
-                                 "seed_steps": self.seed_steps, "device": str(self.device)})
+                                 "seed_steps": self.seed_steps, "device": str(self.device), **extra})
+
+    # ------------------------------------------------------------------------------------ tasks
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        """The run's tasks: its env's name, or the names of a multi-task run's envs (``config.env``'s list)."""
+        return self._tasks
+
+    def _set_task(self, index: int) -> None:
+        """Make task ``index`` the one the training loop collects in (its env, planner, MPC and limits)."""
+        self.task = index
+        self.env, self.planner, self.mpc = self.envs[index], self.planners[index], self.mpcs[index]
+        self.action_repeat, self.episode_limit = self.action_repeats[index], self.episode_limits[index]
+        self.discount = self.discounts[index]
+
+    def _task_index(self, task: int | str | None) -> int:
+        """The index of ``task`` (a name of :attr:`tasks` or an index); ``None``: the only task of a one-task run."""
+        if task is None:
+            if len(self.tasks) > 1:
+                raise ValueError(f"this TD-MPC2 agent has {len(self.tasks)} tasks: pass task= one of "
+                                 f"{', '.join(self.tasks)} (or use agent.for_task(NAME))")
+            return 0
+        if isinstance(task, str) and task in self.tasks:
+            return self.tasks.index(task)
+        if isinstance(task, int) and not isinstance(task, bool) and 0 <= task < len(self.tasks):
+            return task
+        raise ValueError(f"unknown task {task!r}; this agent's tasks: {', '.join(self.tasks)}")
+
+    def for_task(self, task: int | str) -> Any:
+        """The agent of one task (the agent protocol: ``env_name``, ``make_env``, ``act``, ``evaluate``, ...) in the
+        task's own observation and action sizes, planning with this agent's model. A one-task agent is its own."""
+        i = self._task_index(task)
+        return self if len(self.tasks) == 1 else TDMPC2Task(self, i)
+
+    @property
+    def env_steps(self) -> int:
+        """Environment steps collected, over all tasks (each task's agent steps times its action repeat)."""
+        if len(self.tasks) == 1:
+            return super().env_steps
+        return sum(len(e) * self.action_repeats[int(e.info.get("task", 0))] for e in self.buffer)
 
     def _compiled_losses(self) -> Callable[..., Any]:
         return torch.compile(tdmpc2_losses)
 
     # ------------------------------------------------------------------------------------ acting
-    def reset(self, seed: int | None = None) -> None:
-        """Forget the warm start; restart planning and exploration noise from ``seed`` (default: the config's)."""
+    def reset(self, seed: int | None = None, *, task: int | str | None = None) -> None:
+        """Forget the warm start; restart planning and exploration noise from ``seed`` (default: the config's).
+
+        A multi-task agent resets every task's planner (``task``: only that one's)."""
         seed = self.config.seed if seed is None else int(seed)
-        self.mpc.reset()
-        self.planner.reseed(seed)
+        which = range(len(self.tasks)) if task is None else [self._task_index(task)]
+        for i in which:
+            self.mpcs[i].reset()
+            self.planners[i].reseed(seed)
         self._noise.manual_seed(seed + 1)
 
     def std_floor(self) -> float:
-        """MPPI's std floor at this point of training: ``std_min``, or its schedule from ``std_min_start``."""
+        """MPPI's std floor at this point of training: ``std_min``, or its schedule from ``std_min_start`` (over the
+        env steps of all tasks)."""
         c = self.config
         if c.std_min_start is None:
             return c.std_min
         done = min(1.0, max(self.env_steps, self._env_steps_at_load) / c.std_min_decay_steps)
         return (1.0 - done) * c.std_min_start + done * c.std_min
 
-    def make_env(self, *, render_mode: str | None = None) -> Any:
-        """A fresh env of the run's task with its action repeat (``render_mode="rgb_array"`` for frames)."""
+    def make_env(self, *, render_mode: str | None = None, task: int | str | None = None) -> Any:
+        """A fresh env of the run's task with its action repeat (``render_mode="rgb_array"`` for frames).
+
+        A multi-task agent needs ``task`` and gives that task's env padded to the model's sizes (observations
+        zero-padded, actions of the largest size); ``for_task(task).make_env()`` gives it in its own sizes."""
         kwargs = {} if render_mode is None else {"render_mode": render_mode}
-        return _make_env(self.config.env, self.config.action_repeat, **kwargs)
+        if len(self.tasks) == 1:
+            return _make_env(self.config.env, self.config.action_repeat, **kwargs)
+        return pad_env(self._task_env(self._task_index(task), **kwargs), obs_dim=self.obs_dim,
+                       action_dim=self.action_dim)
+
+    def _task_env(self, index: int, **kwargs: Any) -> Any:
+        """A fresh env of task ``index`` in its own sizes."""
+        r = self.config.action_repeat
+        return _make_env(self.tasks[index], r[index] if isinstance(r, (list, tuple)) else r, **kwargs)
 
     @torch.no_grad()
-    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False) -> np.ndarray:
+    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False,
+            task: int | str | None = None) -> np.ndarray:
         """The MPC action ``[A]`` for one observation ``[S]``, ``[B, A]`` for a batch ``[B, S]`` (the warm start
         carries over between calls); ``explore``: plus the planner's std times Gaussian noise.
-        ``action_mask`` is for discrete tasks and is ignored."""
-        self.planner.std_min = self.std_floor()
+        ``action_mask`` is for discrete tasks and is ignored.
+
+        A multi-task agent plans for ``task`` (required): observations shorter than the model's are zero-padded,
+        and the action has the model's size ``A``, its padded dims 0 (``for_task(task).act`` returns the task's own)."""
+        i = self._task_index(task)
+        planner = self.planners[i]
+        planner.std_min = self.std_floor()
         x = np.asarray(obs, dtype=np.float32)
-        result = self.mpc.plan(x)
+        if x.shape[-1] < self.obs_dim:
+            x = np.concatenate([x, np.zeros((*x.shape[:-1], self.obs_dim - x.shape[-1]), np.float32)], axis=-1)
+        result = self.mpcs[i].plan(x)
         self.nonfinite += int(result.nonfinite.sum())
         single = x.ndim == 1
         action = result.action[0] if single else result.action
@@ -156,6 +259,14 @@ class TDMPC2(StepBudgetAgent):
             noise = torch.randn(action.shape, generator=self._noise, device=action.device, dtype=action.dtype)
             action = (action + std * noise).clamp(-1, 1)
         return action.cpu().numpy().astype(np.float32)
+
+    def evaluate(self, episodes: int = 5, *, task: int | str | None = None, **kwargs: Any) -> Any:
+        """:meth:`Agent.evaluate <recede.algos.Agent.evaluate>`; a multi-task agent evaluates one ``task``
+        (required) in its own sizes."""
+        i = self._task_index(task)
+        if len(self.tasks) == 1:
+            return super().evaluate(episodes, **kwargs)
+        return self.for_task(i).evaluate(episodes, **kwargs)
 
     # ------------------------------------------------------------------------------------ training
     def _batch(self) -> tuple[torch.Tensor, ...]:
@@ -167,26 +278,33 @@ class TDMPC2(StepBudgetAgent):
         def t(x: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
             return torch.as_tensor(np.swapaxes(x, 0, 1), dtype=dtype).to(dev)  # time first
 
-        return t(seq.obs.reshape(*seq.obs.shape[:2], -1)), t(seq.action), t(seq.reward), t(seq.terminated)
+        out = t(seq.obs.reshape(*seq.obs.shape[:2], -1)), t(seq.action), t(seq.reward), t(seq.terminated)
+        if len(self.tasks) == 1:
+            return out
+        # each sequence's task, from its episode (batches are drawn across all tasks' episodes alike)
+        task = torch.as_tensor([int(self.buffer.episodes[e].info.get("task", 0)) for e in seq.episode],
+                               dtype=torch.long, device=dev)
+        return (*out, task)
 
     def update(self) -> dict[str, float]:
         """One TD-MPC2 update: model (consistency, reward, value[, termination]), then policy, then EMA."""
         c = self.config
-        obs, action, reward, terminated = self._batch()
+        obs, action, reward, terminated, *task = self._batch()
         devices = [self.device] if self.device.type == "cuda" else []
         with torch.random.fork_rng(devices=devices):
             # dropout draws from torch's global generator: seed it per update (and leave it as it was)
             torch.manual_seed(c.seed * 1_000_003 + self.updates)
-            return self._update(obs, action, reward, terminated)
+            return self._update(obs, action, reward, terminated, task[0] if task else None)
 
     def _update(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
-                terminated: torch.Tensor) -> dict[str, float]:
+                terminated: torch.Tensor, task: torch.Tensor | None = None) -> dict[str, float]:
         c, m = self.config, self.model
         m.train()
-        loss, zs, info = self._losses(m, obs, action, reward, terminated, discount=self.discount, rho=c.rho,
+        discount = self.discount if task is None else self._discount_t[task]  # [B]: each sequence's task's
+        loss, zs, info = self._losses(m, obs, action, reward, terminated, discount=discount, rho=c.rho,
                                       consistency_coef=c.consistency_coef, reward_coef=c.reward_coef,
                                       value_coef=c.value_coef, termination_coef=c.termination_coef,
-                                      generator=self._gen)
+                                      generator=self._gen, task=task)
         check_finite_losses("TD-MPC2", self.updates, {**info, "model loss": loss})
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
@@ -197,7 +315,7 @@ class TDMPC2(StepBudgetAgent):
             p.requires_grad_(False)  # the policy loss moves only the policy
         try:
             pi_loss, pi_info = policy_loss(m, zs.detach(), self.scale, rho=c.rho, entropy_coef=c.entropy_coef,
-                                           generator=self._gen)
+                                           generator=self._gen, task=task)
             check_finite_losses("TD-MPC2", self.updates, {"policy loss": pi_loss})
             self.pi_optim.zero_grad(set_to_none=True)
             pi_loss.backward()
@@ -226,19 +344,26 @@ class TDMPC2(StepBudgetAgent):
         c = self.config
         if c.eval_every and (self.env_steps // c.eval_every) > getattr(self, "_evals_done", 0) and self.updates > 0:
             self._evals_done = self.env_steps // c.eval_every
-            ev = self.evaluate_returns(c.eval_episodes)
-            erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(ev)), length=0,
-                        env_steps=self.env_steps, agent_steps=self.agent_steps)
-            self._log(erow)
-            if callback is not None:
-                callback({"event": "eval", **erow})
+            for i, name in enumerate(self.tasks):  # a multi-task run: one row per task, with its name
+                ev = self.evaluate_returns(c.eval_episodes, task=i if len(self.tasks) > 1 else None)
+                erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(ev)), length=0,
+                            env_steps=self.env_steps, agent_steps=self.agent_steps)
+                if len(self.tasks) > 1:
+                    erow["task"] = name
+                self._log(erow)
+                if callback is not None:
+                    callback({"event": "eval", **erow})
 
     def _episode(self, steps: int, callback: Callback | None) -> dict[str, Any]:
         """One episode, seed actions until ``seed_steps`` agent steps, updating as it goes; its metrics row."""
         c = self.config
         index = self.episodes_done
         kind = "seed" if self.agent_steps < self.seed_steps else "mpc"
-        obs, rng, writer = self._start_episode(index, kind)
+        multi = len(self.tasks) > 1
+        if multi:  # round-robin over the tasks, by the episodes stored (so a resumed run goes on with the next)
+            self._set_task(len(self.buffer) % len(self.tasks))
+        obs, rng, writer = self._start_episode(index, kind, info={"task": self.task} if multi else None)
+        mask = self._masks[self.task]
         total, t, done = 0.0, 0, False
         start = time.perf_counter()
         plan_s = update_s = 0.0
@@ -248,9 +373,11 @@ class TDMPC2(StepBudgetAgent):
             in_seed = self.agent_steps + t < self.seed_steps
             if in_seed:
                 action = rng.uniform(-1, 1, size=self.action_dim).astype(np.float32)
+                if mask is not None:  # a task's padded dims are 0 in the replay, as the planner keeps them
+                    action = action * mask
             else:
                 t0 = time.perf_counter()
-                action = self.act(obs, explore=c.explore)
+                action = self.act(obs, explore=c.explore, task=self.task if multi else None)
                 plan_s += time.perf_counter() - t0
             t += 1
             obs, reward, done, out_of_budget = self._env_step(writer, action, t, steps)
@@ -278,22 +405,29 @@ class TDMPC2(StepBudgetAgent):
                    plan_ms=1000 * plan_s / t if kind == "mpc" and t else float("nan"),
                    update_ms=1000 * update_s / max(len(losses.get("loss", [])), 1) if losses else float("nan"),
                    agent_steps_per_s=t / wall if wall > 0 else float("nan"), episode_s=wall)
+        if multi:
+            row["task"] = self.tasks[self.task]
         row.update({k: float(np.mean(v)) for k, v in losses.items()})
         return row
 
     def _trainable(self) -> bool:
         return any(len(e) >= self.config.horizon for e in self.buffer)
 
-    def evaluate_returns(self, episodes: int = 1, *, seed: int = 1_000_000, explore: bool = False) -> list[float]:
-        """Returns of ``episodes`` MPC episodes on a fresh env (seeds ``seed + i``): the training's evaluations."""
-        return list(self.evaluate(episodes, seed=seed, explore=explore).returns)
+    def evaluate_returns(self, episodes: int = 1, *, seed: int = 1_000_000, explore: bool = False,
+                         task: int | str | None = None) -> list[float]:
+        """Returns of ``episodes`` MPC episodes on a fresh env (seeds ``seed + i``): the training's evaluations
+        (a multi-task agent: of ``task``)."""
+        return list(self.evaluate(episodes, seed=seed, explore=explore, task=task).returns)
 
     # ------------------------------------------------------------------------------------ persistence
     def _optimizers(self) -> tuple[tuple[str, torch.optim.Optimizer], ...]:
         return (("optim", self.optim), ("pi_optim", self.pi_optim))
 
     def _saved_state(self) -> dict[str, Any]:
-        return {"q_scale": float(self.scale.value), "discount": self.discount}
+        out = {"q_scale": float(self.scale.value), "discount": self.discount}
+        if len(self.tasks) > 1:
+            out.update(tasks=list(self.tasks), discounts=list(self.discounts))
+        return out
 
     def _resume_state(self) -> dict[str, Any]:
         return {"evals_done": getattr(self, "_evals_done", 0), **super()._resume_state()}
@@ -312,6 +446,74 @@ class TDMPC2(StepBudgetAgent):
         The agent plans exactly as the saved one did after ``reset()``.
         """
         return cls._load_saved(path, env=env, device=device)
+
+
+class TDMPC2Task(Agent):
+    """One task of a multi-task :class:`TDMPC2` agent (:meth:`TDMPC2.for_task`), behind the agent protocol in the
+    task's own sizes: ``make_env`` builds the task's env as it is, ``act`` takes its observation ``[S_task]`` and
+    returns its action ``[A_task]`` (the padding is the multi-task model's business). It plans with the agent's
+    model, planner and warm start of that task: a view, not a copy."""
+
+    algo = "tdmpc2"
+
+    def __init__(self, agent: TDMPC2, task: int) -> None:
+        self.agent, self.task = agent, task
+        self.config = agent.config
+
+    @property
+    def env_name(self) -> str:
+        return self.agent.tasks[self.task]
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        return (self.env_name,)
+
+    def for_task(self, task: int | str) -> TDMPC2Task:
+        if task not in (0, self.env_name):
+            raise ValueError(f"unknown task {task!r}; this agent's task: {self.env_name}")
+        return self
+
+    @property
+    def episode_limit(self) -> int:  # type: ignore[override]
+        return self.agent.episode_limits[self.task]
+
+    @property
+    def action_repeat(self) -> int:
+        return self.agent.action_repeats[self.task]
+
+    @property
+    def discount(self) -> float:
+        return self.agent.discounts[self.task]
+
+    @property
+    def model(self) -> Any:
+        """The multi-task model bound to this task (:meth:`TDMPC2Model.for_task`)."""
+        return self.agent.mpcs[self.task].model
+
+    @property
+    def mpc(self) -> MPC:
+        return self.agent.mpcs[self.task]
+
+    def make_env(self, *, render_mode: str | None = None) -> Any:
+        kwargs = {} if render_mode is None else {"render_mode": render_mode}
+        return self.agent._task_env(self.task, **kwargs)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.agent.reset(seed, task=self.task)
+
+    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False) -> np.ndarray:
+        """The action ``[A_task]`` (``[B, A_task]``) for the task's observation ``[S_task]`` (``[B, S_task]``)."""
+        action = self.agent.act(obs, explore=explore, task=self.task)
+        return action[..., : self.agent.action_dims[self.task]]
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Save the whole multi-task agent (all its tasks) to folder ``path``."""
+        return self.agent.save(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, task: int | str, **kwargs: Any) -> TDMPC2Task:
+        """``TDMPC2.load(path, **kwargs).for_task(task)``."""
+        return TDMPC2.load(path, **kwargs).for_task(task)
 
 
 

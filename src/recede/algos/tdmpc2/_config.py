@@ -10,7 +10,19 @@ from recede.envs import make as make_env
 from recede.models._tdmpc2 import TDMPC2_SIZES
 from recede.planners import MPPI
 
-__all__ = ["TDMPC2Config", "TDMPC2_PRESETS", "tdmpc2_preset", "tdmpc2_planner", "heuristic_discount"]
+__all__ = ["TDMPC2Config", "TDMPC2_PRESETS", "tdmpc2_preset", "tdmpc2_planner", "heuristic_discount", "task_names"]
+
+
+def task_names(env: str) -> tuple[str, ...]:
+    """The tasks of a run's ``env`` setting: ``"dmc:cartpole-balance,dmc:reacher-easy"`` -> both names (one name:
+    a one-task run). Blank or repeated names raise, naming them."""
+    names = tuple(n.strip() for n in env.split(","))
+    if not all(names):
+        raise ValueError(f"env: a comma-separated list of recede.envs names without blanks, got {env!r}")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"env: each task once, got {', '.join(repeated)} more than once in {env!r}")
+    return names
 
 
 @dataclass(frozen=True)
@@ -18,13 +30,18 @@ class TDMPC2Config(RecipeConfig):
     """Every setting of a TD-MPC2 run (kept in the run's ``config.json``); defaults are the paper's.
 
     Attributes:
-        env: the ``recede.envs`` name of the task (``"dmc:cartpole-balance"``).
+        env: the ``recede.envs`` name of the task (``"dmc:cartpole-balance"``), or comma-separated names of several
+            (``"dmc:cartpole-balance,dmc:reacher-easy"``): a multi-task run, one model for all of them, episodes
+            collected round-robin over the tasks into one replay (see :class:`~recede.algos.TDMPC2`).
         seed: seeds env resets, random actions, initialisation, batches and planning noise.
         size: model size, a key of ``recede.models.TDMPC2_SIZES`` (``"small"`` ~1M, ``"default"`` ~5M).
-        steps: environment steps to train for (agent steps × action repeat).
+        steps: environment steps to train for (agent steps × action repeat), over all tasks of a multi-task run
+            (:func:`tdmpc2_preset` gives such a run its preset's budget per task).
         action_repeat: physics-control steps per agent step, passed to the env when it is built by name
             (``None``: the env's own, 2 for ``dmc:*``). TD-MPC2 repeats 2 on every dm_control task; TD-MPC
             repeats 4 by default (8 on cartpole, 2 on walker), which is the setting of its published curves.
+            A multi-task run takes one value for all its (``dmc:*``) tasks or a list, one per task (``None`` entries:
+            that env's own).
         seed_steps: agent steps of random actions before the first update (``None``: max(1000, 5 episodes)).
         max_episode_steps: cut episodes to this many agent steps (``None``: the env's own limit).
         episodic: learn a termination head (``None``: no for ``dmc:*`` tasks, yes otherwise).
@@ -63,13 +80,18 @@ class TDMPC2Config(RecipeConfig):
         precision: ``"float32"`` or ``"bfloat16"``: the arithmetic of planning's latent rollouts (training stays
             float32).
         checkpoint_every: write ``checkpoints/latest`` every this many episodes (1: after each).
+        task_dim: width of a multi-task model's task embedding (``None``: the size's, TD-MPC2's 96; 0: no embedding,
+            an ablation). One-task runs have none.
+        action_mask: in a multi-task run of different action sizes, hold each task's padded action dims at zero in
+            the policy, in MPPI's samples and in random seed actions (TD-MPC2); ``False`` is the ablation that
+            leaves them free (the env ignores them).
     """
 
     env: str
     seed: int = 0
     size: str = "default"
     steps: int = 100_000
-    action_repeat: int | None = None
+    action_repeat: int | list | None = None
     seed_steps: int | None = None
     max_episode_steps: int | None = None
     episodic: bool | None = None
@@ -103,6 +125,8 @@ class TDMPC2Config(RecipeConfig):
     compile: bool = False
     precision: str = "float32"
     checkpoint_every: int = 1
+    task_dim: int | None = None
+    action_mask: bool = True
 
     RECIPE: ClassVar[str] = "TD-MPC2"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
@@ -115,9 +139,17 @@ class TDMPC2Config(RecipeConfig):
                                  "checkpoint_every", "eval_episodes", "std_min_decay_steps")
         if not isinstance(self.final_eval_episodes, int) or self.final_eval_episodes < 0:
             raise ValueError(f"final_eval_episodes must be an int >= 0, got {self.final_eval_episodes!r}")
-        if self.action_repeat is not None and (not isinstance(self.action_repeat, int)
-                                               or isinstance(self.action_repeat, bool) or self.action_repeat < 1):
-            raise ValueError(f"action_repeat must be None or an int >= 1, got {self.action_repeat!r}")
+        tasks = task_names(self.env)
+        repeats = self.action_repeat if isinstance(self.action_repeat, (list, tuple)) else [self.action_repeat]
+        if isinstance(self.action_repeat, (list, tuple)) and len(repeats) != len(tasks):
+            raise ValueError(f"action_repeat: a list needs one entry per task ({len(tasks)}: {', '.join(tasks)}), "
+                             f"got {list(self.action_repeat)!r}")
+        for r in repeats:
+            if r is not None and (not isinstance(r, int) or isinstance(r, bool) or r < 1):
+                raise ValueError(f"action_repeat must be None or an int >= 1 (or a list of them, one per task), "
+                                 f"got {self.action_repeat!r}")
+        if self.task_dim is not None and (not isinstance(self.task_dim, int) or self.task_dim < 0):
+            raise ValueError(f"task_dim must be None or an int >= 0, got {self.task_dim!r}")
         if not 0 <= self.policy_samples < self.samples:
             raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
         if not 0 < self.rho <= 1:
@@ -145,10 +177,17 @@ TDMPC2_PRESETS: dict[str, dict[str, Any]] = {
 
 
 def tdmpc2_preset(env: str, preset: str = "small", **overrides: Any) -> TDMPC2Config:
-    """The :class:`TDMPC2Config` of ``preset`` (``"default"``, ``"small"``, ``"debug"``) for ``env``."""
+    """The :class:`TDMPC2Config` of ``preset`` (``"default"``, ``"small"``, ``"debug"``) for ``env``.
+
+    A preset's ``steps`` is a budget per task: a multi-task ``env`` of ``n`` tasks gets ``n`` times it (unless
+    ``steps`` is among ``overrides``)."""
     if preset not in TDMPC2_PRESETS:
         raise ValueError(f"unknown TD-MPC2 preset {preset!r}; valid: {', '.join(TDMPC2_PRESETS)}")
-    return TDMPC2Config(env=env, **TDMPC2_PRESETS[preset]).replace(**overrides)
+    settings = dict(TDMPC2_PRESETS[preset])
+    n = len(task_names(env)) if isinstance(env, str) else 1
+    if n > 1:
+        settings["steps"] = n * settings.get("steps", TDMPC2Config.__dataclass_fields__["steps"].default)
+    return TDMPC2Config(env=env, **settings).replace(**overrides)
 
 
 def tdmpc2_planner(config: TDMPC2Config, action_dim: int) -> MPPI:

@@ -12,8 +12,9 @@ __all__ = ["td_targets", "tdmpc2_losses", "policy_loss", "RunningScale"]
 
 # ------------------------------------------------------------------------------------------------ losses
 def td_targets(reward: torch.Tensor, terminated: torch.Tensor, next_value: torch.Tensor,
-               discount: float) -> torch.Tensor:
-    """``r + γ·(1 − terminated)·V(s')``, all ``[...]``.
+               discount: float | torch.Tensor) -> torch.Tensor:
+    """``r + γ·(1 − terminated)·V(s')``, all ``[...]`` (``discount`` a float, or a tensor broadcast against them:
+    a multi-task batch's per-sequence discounts ``[B]``).
 
     Gymnasium's contract: after ``terminated`` there is no future, so the bootstrap is dropped; a
     ``truncated`` step (time limit) still has one, and its next observation is the real one, so it keeps
@@ -44,11 +45,13 @@ class RunningScale:
 
 
 def tdmpc2_losses(model: TDMPC2Model, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
-                  terminated: torch.Tensor, *, discount: float, rho: float, consistency_coef: float,
+                  terminated: torch.Tensor, *, discount: float | torch.Tensor, rho: float, consistency_coef: float,
                   reward_coef: float, value_coef: float, termination_coef: float,
-                  generator: torch.Generator | None = None
+                  generator: torch.Generator | None = None, task: torch.Tensor | None = None
                   ) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
     """TD-MPC2's model loss on sequences ``obs [T+1, B, O]``, ``action [T, B, A]``, ``reward``/``terminated [T, B]``.
+
+    A multi-task model takes ``task [B]`` (each sequence's task index) and, usually, ``discount [B]`` (each task's).
 
     Returns ``(loss, zs, info)``: ``zs [T+1, B, L]`` the unrolled latents (for the policy update); ``info``
     holds the detached loss terms and ``td_targets [T, B]``.
@@ -58,21 +61,22 @@ def tdmpc2_losses(model: TDMPC2Model, obs: torch.Tensor, action: torch.Tensor, r
     """
     T = action.shape[0]
     with torch.no_grad():
-        next_z = model.encode(obs[1:])
-        next_a = model.policy(next_z, generator)
-        q1, q2 = model.q_values(next_z, next_a, target=True, heads=_two_random(model.config.num_q, generator))
+        next_z = model.encode(obs[1:], task)
+        next_a = model.policy(next_z, generator, task)
+        q1, q2 = model.q_values(next_z, next_a, target=True, heads=_two_random(model.config.num_q, generator),
+                                task=task)
         targets = td_targets(reward, terminated, torch.minimum(q1, q2), discount)
     w = rho ** torch.arange(T, device=obs.device, dtype=torch.float32)  # [T]
-    z = model.encode(obs[0])
+    z = model.encode(obs[0], task)
     zs = [z]
     consistency = obs.new_zeros(())
     for t in range(T):
-        z = model.step(z, action[t])
+        z = model.step(z, action[t], task)
         consistency = consistency + F.mse_loss(z, next_z[t]) * w[t]
         zs.append(z)
     zs_t = torch.stack(zs)  # [T+1, B, L]
-    reward_ce = model.two_hot.cross_entropy(model.reward_logits(zs_t[:-1], action), reward)  # [T, B]
-    value_ce = model.two_hot.cross_entropy(model.q_logits(zs_t[:-1], action),
+    reward_ce = model.two_hot.cross_entropy(model.reward_logits(zs_t[:-1], action, task), reward)  # [T, B]
+    value_ce = model.two_hot.cross_entropy(model.q_logits(zs_t[:-1], action, task=task),
                                            targets.unsqueeze(0).expand(model.config.num_q, -1, -1))  # [Q, T, B]
     reward_loss = (reward_ce.mean(1) * w).sum() / T
     value_loss = (value_ce.mean((0, 2)) * w).sum() / T  # mean over heads = TD-MPC2's sum / num_q
@@ -81,7 +85,7 @@ def tdmpc2_losses(model: TDMPC2Model, obs: torch.Tensor, action: torch.Tensor, r
     info = {"consistency_loss": consistency.detach(), "reward_loss": reward_loss.detach(),
             "value_loss": value_loss.detach(), "td_targets": targets}
     if model.config.episodic:
-        term = F.binary_cross_entropy_with_logits(model.termination_logits(zs_t[1:]), terminated.float(),
+        term = F.binary_cross_entropy_with_logits(model.termination_logits(zs_t[1:], task), terminated.float(),
                                                   reduction="none")  # [T, B]
         term_loss = (term.mean(1) * w).sum() / T
         loss = loss + termination_coef * term_loss
@@ -90,19 +94,27 @@ def tdmpc2_losses(model: TDMPC2Model, obs: torch.Tensor, action: torch.Tensor, r
 
 
 def policy_loss(model: TDMPC2Model, zs: torch.Tensor, scale: RunningScale, *, rho: float, entropy_coef: float,
-                generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                generator: torch.Generator | None = None, task: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """TD-MPC2's policy loss on detached latents ``zs [T+1, B, L]``: maximise scaled Q + entropy, ``ρ^t``-weighted.
 
     ``Q`` is the mean of two random heads at a reparameterised sample; its scale is the running 5–95
     percentile range (updated here), so the entropy weight means the same on every task.
+
+    A multi-task model takes ``task [B]``. With an action mask, the log-probability covers each task's own dims
+    and its entropy term is weighted by ``A_task / A``: between tasks in the ratio of their action counts, as
+    TD-MPC2 scales it, and by 1 for the largest embodiment (the one-task loss). TD-MPC2 multiplies by ``A_task``
+    itself, one-task runs included; recede's one-task loss never had that factor, so the ratio keeps it unchanged.
     """
-    _, a, log_prob = model.pi(zs, generator)
-    q1, q2 = model.q_values(zs, a, heads=_two_random(model.config.num_q, generator))
+    _, a, log_prob = model.pi(zs, generator, task)
+    share = model.task_action_share(task)  # [B] or None
+    weighted = log_prob if share is None else log_prob * share
+    q1, q2 = model.q_values(zs, a, heads=_two_random(model.config.num_q, generator), task=task)
     q = (q1 + q2) / 2  # [T+1, B]
     scale.update(q[0])
     q = scale(q)
     w = rho ** torch.arange(zs.shape[0], device=zs.device, dtype=torch.float32)
-    loss = ((entropy_coef * log_prob - q).mean(1) * w).mean()
+    loss = ((entropy_coef * weighted - q).mean(1) * w).mean()
     return loss, {"pi_loss": loss.detach(), "pi_entropy": -log_prob.detach().mean(), "q_scale": scale.value.clone()}
 
 
