@@ -224,10 +224,11 @@ def read_saved_agent(path: str | os.PathLike, algo: str) -> tuple[dict[str, Any]
 
 
 def default_run_dir(algo: str, env: str) -> str:
-    """``runs/ALGO-ENV-YYYYmmdd-HHMMSS`` (``/`` and ``:`` of env names made safe)."""
+    """``runs/ALGO-ENV-YYYYmmdd-HHMMSS`` (``/`` and ``:`` of env names made safe, the commas of a multi-task run's
+    list ``+``)."""
     import time
 
-    safe = env.replace("/", "_").replace(":", "_")
+    safe = env.replace("/", "_").replace(":", "_").replace(",", "+")
     return str(Path("runs") / f"{algo}-{safe}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 

@@ -81,12 +81,18 @@ def require_out(resume: bool, out: str | None) -> None:
         raise click.UsageError("--resume needs --out RUN_DIR (the run to continue)")
 
 
-def check_env_device(env: str | None, device: str) -> None:
-    """Usage errors for an ``--env`` that ``recede.envs`` does not know and a ``--device cuda`` without CUDA."""
+def check_env_device(env: str | None, device: str, *, several: bool = False) -> None:
+    """Usage errors for an ``--env`` that ``recede.envs`` does not know and a ``--device cuda`` without CUDA.
+
+    ``several``: ``--env`` may be a comma-separated list (a multi-task run); each name is checked."""
     from recede.envs import names
 
-    if env is not None and env not in names():
-        raise click.UsageError(f"--env: unknown environment {env!r}; valid: {', '.join(names())}")
+    if env is not None:
+        for name in (env.split(",") if several else [env]):
+            if name.strip() not in names():
+                what = f" in --env {env!r}" if several and "," in env else ""
+                raise click.UsageError(f"--env: unknown environment {name.strip()!r}{what}; "
+                                       f"valid: {', '.join(names())}")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise click.UsageError(f"--device {device}: CUDA is not available on this machine; use --device cpu")
 
@@ -174,7 +180,8 @@ def train_for_steps(agent: Any, label: str, show: Callable[[Any, Any, dict[str, 
         def callback(e: dict[str, Any]) -> None:
             if e["event"] == "final_eval_start":
                 eval_total[0] = e["episodes"] * e["limit"]
-                bar.update(task, description=f"final evaluation, {e['episodes']} episodes", total=eval_total[0],
+                of = f" of {e['task']}" if e.get("task") else ""
+                bar.update(task, description=f"final evaluation{of}, {e['episodes']} episodes", total=eval_total[0],
                            completed=0)
             elif e["event"] == "eval_step":
                 bar.update(task, completed=e["episode"] * eval_total[0] // max(c.final_eval_episodes, 1) + e["t"],

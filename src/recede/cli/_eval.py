@@ -18,8 +18,11 @@ __all__ = ["eval_cmd"]
 @click.option("--video", type=click.Path(dir_okay=False), default=None, help="Write the first episode as a GIF.")
 @click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Cut episodes short.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="torch intra-op threads.")
-def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_steps: int | None, threads: int) -> None:
-    """Replay the agent saved in RUN_DIR (its latest checkpoint) and report episode returns."""
+@click.option("--task", "task_name", default=None, help="The task to evaluate, for a run of several (one of its --env names).")
+def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_steps: int | None, threads: int,
+             task_name: str | None) -> None:
+    """Replay the agent saved in RUN_DIR (its latest checkpoint) and report episode returns (a multi-task run: of
+    one --task)."""
     from gymnasium.error import DependencyNotInstalled
 
     from recede._io import UnsafeCheckpointError
@@ -30,6 +33,14 @@ def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_step
         agent = load_agent(run_dir)
     except (FileNotFoundError, ValueError, KeyError, UnsafeCheckpointError) as e:
         raise click.UsageError(f"RUN_DIR: {e}") from None
+    tasks = agent.tasks
+    if task_name is None and len(tasks) > 1:
+        raise click.UsageError(f"--task: {run_dir} is a run of {len(tasks)} tasks; evaluate one with --task NAME, "
+                               f"NAME one of {', '.join(tasks)}")
+    if task_name is not None:
+        if task_name not in tasks:
+            raise click.UsageError(f"--task: unknown task {task_name!r} of {run_dir}; valid: {', '.join(tasks)}")
+        agent = agent.for_task(task_name)
     if video is not None and not video.lower().endswith(".gif"):
         raise click.UsageError(f"--video {video}: write a .gif file (e.g. --video episode.gif)")
     limit = min(max_steps or agent.episode_limit, agent.episode_limit)
@@ -54,4 +65,4 @@ def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_step
         for i, (r, n) in enumerate(zip(res.returns, res.lengths, strict=True)):
             click.echo(f"episode {i + 1}: return {r:.1f} ({n} steps)", err=True)
     emit_json({"command": "eval", "run_dir": run_dir, "algo": agent.algo, "env": agent.env_name, **res.to_dict(),
-               "seed": seed})
+               "seed": seed, **({"task": task_name} if task_name is not None else {})})

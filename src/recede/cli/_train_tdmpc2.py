@@ -34,12 +34,12 @@ def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: b
                preset: str | None, size: str | None = None, device: str = "cpu", compile: bool = False,
                threads: int | None = 1, eval_every: int | None = None, eval_episodes: int | None = None,
                seed_steps: int | None = None, samples: int | None = None, horizon: int | None = None,
-               execute: str | None = None, tau: float | None = None, action_repeat: int | None = None,
+               execute: str | None = None, tau: float | None = None, action_repeat: int | list | None = None,
                settings: tuple[str, ...] = (), tensorboard: bool = True) -> dict[str, Any]:
     from recede.algos import TDMPC2, tdmpc2_preset
 
     set_threads(threads)
-    check_env_device(env, device)
+    check_env_device(env, device, several=True)
     given = recipe_changes(dict(steps=steps, seed=seed, size=size, eval_every=eval_every, eval_episodes=eval_episodes,
                                 seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
                                 action_repeat=action_repeat, compile=compile or None), settings, flags=_FLAGS)
@@ -47,7 +47,8 @@ def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: b
     agent = open_agent(TDMPC2, tdmpc2_preset, env=env, preset=preset, default_preset="small", out=out,
                        resume=resume, given=given, flags=_FLAGS, tensorboard=tensorboard, device=device)
     rows, wall, done = train_for_steps(agent, "TD-MPC2", _progress_view())
-    record = steps_record("train tdmpc2", agent, out, rows, wall, done, resume=resume)
+    several = {"tasks": list(agent.tasks), "action_repeats": list(agent.action_repeats)} if len(agent.tasks) > 1 else {}
+    record = steps_record("train tdmpc2", agent, out, rows, wall, done, resume=resume, **several)
     click.echo(f"results in {out}: config.json, metrics.csv, checkpoints/latest, replay/, plots/learning_curve.png",
                err=True)
     emit_json(record)
@@ -68,19 +69,35 @@ def _progress_view() -> Any:
         elif e["event"] == "episode":
             live["last"] = e["ret"]
             live["loss"] = e.get("loss", float("nan"))
-            bar.console.print(f"episode {e['episode'] + 1} ({e['kind']}): return {e['ret']:.1f}, "
+            where = f" in {e['task']}" if e.get("task") else ""
+            bar.console.print(f"episode {e['episode'] + 1} ({e['kind']}{where}): return {e['ret']:.1f}, "
                               f"{e['env_steps']} env steps, {e['agent_steps_per_s']:.1f} agent steps/s")
         elif e["event"] == "eval":
             live["eval"] = e["ret"]
             what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
-            bar.console.print(f"{what} at {e['env_steps']} env steps: return {e['ret']:.1f}")
+            where = f" of {e['task']}" if e.get("task") else ""
+            bar.console.print(f"{what}{where} at {e['env_steps']} env steps: return {e['ret']:.1f}")
 
     return show
 
 
+def _repeats(value: str | None) -> int | list[int] | None:
+    """``--action-repeat``: ``N`` or ``N,N,...`` (one per task) as an int or a list of ints >= 1."""
+    if value is None:
+        return None
+    try:
+        got = [int(v) for v in value.split(",")]
+    except ValueError:
+        got = []
+    if not got or min(got) < 1:
+        raise click.BadParameter(f"{value!r}: an int >= 1, or comma-separated ints (one per task)")
+    return got[0] if len(got) == 1 else got
+
+
 @click.command("tdmpc2")
 @click.option("--env", "env_name", default=None,
-              help="A recede.envs name (default dmc:cartpole-balance; dmc:reacher-easy, cartpole-balance, ...).")
+              help="A recede.envs name (default dmc:cartpole-balance; dmc:reacher-easy, cartpole-balance, ...), or "
+                   "several, comma-separated: one multi-task model (dmc:cartpole-balance,dmc:reacher-easy).")
 @steps_option
 @run_options("tdmpc2", resume_help="Continue the run in --out (after a crash or kill).")
 @click.option("--preset", default=None, type=click.Choice(["small", "default", "debug"]),
@@ -99,15 +116,17 @@ def _progress_view() -> Any:
               help="Act with MPPI's weighted mean (the default) or with an elite drawn by its weight (TD-MPC2).")
 @click.option("--tau", type=click.FloatRange(min=0, max=1, min_open=True), default=None,
               help="EMA rate of the target Q heads (small preset 0.05, the paper's 0.01).")
-@click.option("--action-repeat", type=click.IntRange(min=1), default=None,
-              help="Physics steps per agent step of a dmc:* task (default 2, TD-MPC2's; TD-MPC's curves use 4).")
+@click.option("--action-repeat", callback=lambda ctx, param, value: _repeats(value), default=None,
+              metavar="N[,N...]",
+              help="Physics steps per agent step of a dmc:* task (default 2, TD-MPC2's; TD-MPC's curves use 4); a "
+                   "multi-task run: one for all its tasks or one per task (2,4).")
 @set_option
 @click.option("--no-tensorboard", is_flag=True)
 def tdmpc2(env_name: str | None, steps: int | None, out: str | None, resume: bool, seed: int | None,
            preset: str | None, size: str | None, device: str, compile_: bool, threads: int, eval_every: int | None,
            eval_episodes: int | None,
            seed_steps: int | None, samples: int | None, horizon: int | None, execute: str | None,
-           tau: float | None, action_repeat: int | None, set_: tuple[str, ...], no_tensorboard: bool) -> None:
+           tau: float | None, action_repeat: int | list | None, set_: tuple[str, ...], no_tensorboard: bool) -> None:
     """TD-MPC2: a decoder-free latent model planned with MPPI, policy-prior samples and a value bootstrap."""
     require_out(resume, out)
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
