@@ -18,7 +18,8 @@ __all__ = ["eval_cmd"]
 @click.option("--video", type=click.Path(dir_okay=False), default=None, help="Write the first episode as a GIF.")
 @click.option("--max-steps", type=click.IntRange(min=1), default=None, help="Cut episodes short.")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="torch intra-op threads.")
-@click.option("--task", "task_name", default=None, help="The task to evaluate, for a run of several (one of its --env names).")
+@click.option("--task", "task_name", default=None,
+              help="The task to evaluate, for a run of several (one of its --env names).")
 def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_steps: int | None, threads: int,
              task_name: str | None) -> None:
     """Replay the agent saved in RUN_DIR (its latest checkpoint) and report episode returns (a multi-task run: of
