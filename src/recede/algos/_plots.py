@@ -28,13 +28,17 @@ def plot_learning_curve(path: str | os.PathLike, rows: Sequence[dict[str, Any]],
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    if rows:
-        steps = np.array([float(r["env_steps"]) for r in rows])
-        rets = np.array([float(r[key]) if r.get(key) is not None else np.nan for r in rows])
-        seed = np.array([r.get("kind") == "seed" for r in rows])
-        ax.plot(steps, rets, "-o", label=ylabel, ms=4)
+    # a multi-task run's rows name their task: one line per task
+    tasks = list(dict.fromkeys(r.get("task") for r in rows)) if rows else []
+    for task in tasks:
+        mine = [r for r in rows if r.get("task") == task]
+        steps = np.array([float(r["env_steps"]) for r in mine])
+        rets = np.array([float(r[key]) if r.get(key) is not None else np.nan for r in mine])
+        seed = np.array([r.get("kind") == "seed" for r in mine])
+        ax.plot(steps, rets, "-o", label=ylabel if task is None else f"{ylabel}: {task}", ms=4)
         if seed.any():
-            ax.plot(steps[seed], rets[seed], "s", color="grey", label="random seed episodes")
+            ax.plot(steps[seed], rets[seed], "s", color="grey",
+                    label="random seed episodes" if task is None or task == tasks[0] else None)
     for label, runs in (curves or {}).items():
         n = min(len(r) for r in runs)
         arr = np.array([list(r)[:n] for r in runs], dtype=float)

@@ -1,0 +1,365 @@
+"""Multi-task TD-MPC2 (issue 18): padding wrappers, the task embedding and action masks of the model, masks kept by
+MPPI in every sample, a task's plans independent of the other tasks' embeddings, the round-robin training loop,
+persistence, and the CLI (train / eval --task / resume) on two tasks of different embodiments.
+
+The one-task model's behaviour is pinned by ``tests/test_tdmpc2_golden.py``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from recede import CEM, MPC, MPPI, TDMPC2, TDMPC2Model, TDMPC2ModelConfig, WorldModel, tdmpc2_preset
+from recede.algos import TDMPC2Config, heuristic_discount, tdmpc2_planner
+from recede.cli import cli
+from recede.envs import PadAction, ZeroPadObservation, make, pad_env
+from recede.models import TDMPC2_SIZES
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+# two embodiments without dm_control: the same action size (no mask), different observation sizes (4 and 2)
+CLASSIC = "cartpole-balance,MountainCarContinuous-v0"
+# two embodiments of different observation (4, 6) and action (1, 2) sizes
+MIXED = "cartpole-balance,dmc:reacher-easy"
+
+
+def mt_model(action_dims=(1, 3), *, tasks=("a", "b"), obs_dim=5, action_dim=3, **kw) -> TDMPC2Model:
+    cfg = TDMPC2ModelConfig(obs_dim=obs_dim, action_dim=action_dim, tasks=tasks, action_dims=action_dims,
+                            **{**TDMPC2_SIZES["debug"], **kw})
+    return TDMPC2Model(cfg).eval()
+
+
+def mt_agent(env: str = MIXED, **kw) -> TDMPC2:
+    if "dmc:" in env:
+        pytest.importorskip("dm_control")
+    torch.manual_seed(0)
+    cfg = tdmpc2_preset(env, "debug", **{"steps": 120, "seed_steps": 40, "max_episode_steps": 20, **kw})
+    return TDMPC2(config=cfg)
+
+
+# ---------------------------------------------------------------------------------------------- env padding
+def test_padding_wrappers_zero_pad_observations_and_pass_the_first_action_dims():
+    env = pad_env(make("cartpole-balance"), obs_dim=7, action_dim=3)
+    assert env.observation_space.shape == (7,) and env.action_space.shape == (3,)
+    obs, _ = env.reset(seed=0)
+    raw, _ = make("cartpole-balance").reset(seed=0)
+    np.testing.assert_array_equal(obs[:4], raw)
+    assert (obs[4:] == 0).all()
+    seen = []
+    inner = env.env.env if isinstance(env, PadAction) else None
+    assert isinstance(env, PadAction) and isinstance(env.env, ZeroPadObservation) and inner is not None
+    orig = inner.step
+    inner.step = lambda a: (seen.append(np.asarray(a)), orig(a))[1]
+    obs2, *_ = env.step(np.array([0.5, 0.9, -0.9], np.float32))
+    assert seen[0].shape == (1,) and seen[0][0] == np.float32(0.5) and obs2.shape == (7,) and (obs2[4:] == 0).all()
+    np.testing.assert_array_equal(env.action_mask, [True, False, False])
+    assert pad_env(make("cartpole-balance"), obs_dim=4, action_dim=1).__class__.__name__ != "PadAction"
+    with pytest.raises(ValueError, match="size must be an int >= the observation size 4"):
+        ZeroPadObservation(make("cartpole-balance"), 3)
+    with pytest.raises(ValueError, match="actions must have shape"):
+        env.step(np.zeros(2, np.float32))
+
+
+# ---------------------------------------------------------------------------------------------- the model
+def test_one_task_model_is_the_old_model_and_its_own_tasks_model():
+    one = TDMPC2Model(TDMPC2ModelConfig(obs_dim=5, action_dim=3, **TDMPC2_SIZES["debug"]))
+    named = TDMPC2Model(TDMPC2ModelConfig(obs_dim=5, action_dim=3, tasks=("a",), **TDMPC2_SIZES["debug"]))
+    shapes = {k: v.shape for k, v in one.state_dict().items()}
+    assert shapes == {k: v.shape for k, v in named.state_dict().items()}
+    assert "_task_emb.weight" not in shapes and one.for_task(0) is one and named.for_task("a") is named
+    for a, b in zip(one.parameters(), named.parameters(), strict=True):
+        assert torch.equal(a, b)
+    multi = mt_model(obs_dim=5)
+    mshapes = {k: v.shape for k, v in multi.state_dict().items()}
+    assert set(mshapes) == set(shapes) | {"_task_emb.weight"}  # the mask is derived from the config, not saved
+    d = TDMPC2_SIZES["debug"]["task_dim"]
+    assert mshapes["_task_emb.weight"] == (2, d)
+    assert mshapes["_encoder.0.weight"][1] == shapes["_encoder.0.weight"][1] + d
+    assert mshapes["_dynamics.0.weight"][1] == shapes["_dynamics.0.weight"][1] + d
+    assert mshapes["_pi.0.weight"][1] == shapes["_pi.0.weight"][1] + d
+    assert multi._task_emb.max_norm == 1
+    assert torch.equal(multi._action_masks, torch.tensor([[1.0, 0, 0], [1, 1, 1]]))
+
+
+def test_model_config_and_task_errors_name_the_setting():
+    with pytest.raises(ValueError, match="action_dims must have one entry per task"):
+        TDMPC2ModelConfig(obs_dim=3, action_dim=2, tasks=("a", "b"), action_dims=(1,))
+    with pytest.raises(ValueError, match=r"action_dims must be ints in \[1, action_dim=2\]"):
+        TDMPC2ModelConfig(obs_dim=3, action_dim=2, tasks=("a", "b"), action_dims=(1, 3))
+    with pytest.raises(ValueError, match="distinct non-empty names"):
+        TDMPC2ModelConfig(obs_dim=3, action_dim=2, tasks=("a", "a"))
+    m = mt_model()
+    with pytest.raises(ValueError, match=r"this model has 2 tasks \(a, b\): pass task="):
+        m.encode(torch.zeros(2, 5))
+    with pytest.raises(ValueError, match="unknown task 'c'; valid: a, b"):
+        m.for_task("c")
+    assert m.for_task("b").task == 1 and m.for_task(0).name == "a"
+
+
+def test_masked_action_dims_are_exactly_zero_in_every_policy_sample():
+    m = mt_model(action_dims=(1, 2))
+    g = torch.Generator().manual_seed(0)
+    z = m.encode(torch.randn(64, 5, generator=g), 0)
+    task = torch.tensor([0, 1] * 32)
+    for t in (0, "a", task):
+        mu, sample, log_prob = m.pi(z, torch.Generator().manual_seed(1), t)
+        rows0 = slice(None) if not isinstance(t, torch.Tensor) else task == 0
+        assert torch.equal(mu[rows0][:, 1:], torch.zeros_like(mu[rows0][:, 1:]))
+        assert torch.equal(sample[rows0][:, 1:], torch.zeros_like(sample[rows0][:, 1:]))
+        assert (sample[rows0][:, 0] != 0).all()
+    rows1 = task == 1
+    assert torch.equal(sample[rows1][:, 2], torch.zeros(32)) and (sample[rows1][:, 1] != 0).all()
+    # the log-probability covers the task's own dims only: task 0's is that of its first dim's tanh-Gaussian
+    c = m.config
+    raw_mu, raw_log_std = m._pi(m._cat(z, 0)).chunk(2, -1)
+    log_std = c.log_std_min + 0.5 * (c.log_std_max - c.log_std_min) * (torch.tanh(raw_log_std[:, 0]) + 1)
+    eps = torch.randn(z.shape[0], 3, generator=torch.Generator().manual_seed(1))[:, 0]
+    a0 = torch.tanh(raw_mu[:, 0] + eps * log_std.exp())
+    want = -0.5 * eps ** 2 - log_std - 0.9189385175704956 - torch.log(torch.relu(1 - a0 ** 2) + 1e-6)
+    _, s0, lp0 = m.pi(z, torch.Generator().manual_seed(1), 0)
+    torch.testing.assert_close(s0[:, 0], a0)
+    torch.testing.assert_close(lp0, want)
+    torch.testing.assert_close(m.task_action_share(task)[:2], torch.tensor([1 / 3, 2 / 3]))  # A_task / A
+
+
+class _Recorder:
+    """Every action a model view is asked to imagine (step and reward), to check the masked dims of each."""
+
+    def __init__(self, view: WorldModel) -> None:
+        self.seen: list[torch.Tensor] = []
+        for name in ("step", "reward"):
+            orig = getattr(view, name)
+
+            def spy(*args, _orig=orig):
+                self.seen.append(args[1].detach().clone())
+                return _orig(*args)
+
+            object.__setattr__(view, name, spy)
+
+
+@pytest.mark.parametrize("execute", ["mean", "sample"])
+def test_masked_action_dims_are_exactly_zero_in_every_plan_sample(execute):
+    m = mt_model(action_dims=(1, 3))
+    view = m.for_task("a")
+    rec = _Recorder(view)
+    stats = []
+    planner = MPPI(horizon=3, samples=32, iterations=3, elites=8, temperature=2.0, noise_std=2.0, action_low=-1.0,
+                   action_high=1.0, action_dim=3, update_std=True, policy_samples=6, execute=execute,
+                   callback=lambda i, info: stats.append((info["mean"].clone(), info["std"].clone())))
+    mpc = MPC(view, planner, discount=0.95)
+    obs = torch.randn(4, 5, generator=torch.Generator().manual_seed(0))
+    for _ in range(3):  # three control steps: fresh and shifted warm starts
+        r = mpc.plan(obs)
+        for x in (r.action, r.actions, r.plan.state.mean, r.plan.state.std):
+            assert torch.equal(x[..., 1:], torch.zeros_like(x[..., 1:]))
+        assert (r.plan.state.std[..., 0] > 0).all()
+        obs = obs + 0.1
+    assert len(rec.seen) > 3 * 3 * 3 * 2  # candidates of every iteration, policy proposals included
+    for a in rec.seen:
+        assert a.shape[-1] == 3 and torch.equal(a[..., 1:], torch.zeros_like(a[..., 1:]))
+        assert (a[..., 0] != 0).any()
+    for mean, std in stats:
+        assert torch.equal(mean[..., 1:], torch.zeros_like(mean[..., 1:]))
+        assert torch.equal(std[..., 1:], torch.zeros_like(std[..., 1:]))
+
+
+def test_a_tasks_plan_does_not_change_when_another_tasks_embedding_row_is_perturbed():
+    m = mt_model(action_dims=(1, 2, 3), tasks=("a", "b", "c"))
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # a model whose rewards and values are not yet all 0 (its zero-initialised heads)
+        for p in m.parameters():
+            p.copy_(0.3 * torch.randn(p.shape, generator=g))
+
+    def plan(task: str):
+        planner = tdmpc2_planner(TDMPC2Config(env="x", samples=32, policy_samples=4, elites=8, iterations=2), 3)
+        r = MPC(m.for_task(task), planner, discount=0.95).plan(torch.linspace(-1, 1, 10).reshape(2, 5))
+        return r.actions, r.predicted_return
+
+    before = plan("a")
+    with torch.no_grad():
+        m._task_emb.weight[1] += 0.5 * torch.randn(m.config.task_dim, generator=torch.Generator().manual_seed(3))
+        m._task_emb.weight[2] *= -1
+    after = plan("a")
+    assert torch.equal(before[0], after[0]) and torch.equal(before[1], after[1])
+    with torch.no_grad():  # and the test can fail: perturbing the task's own row changes its plan
+        m._task_emb.weight[0] += 0.5
+    assert not torch.equal(plan("a")[0], before[0])
+
+
+# ---------------------------------------------------------------------------------------------- planners
+class _MaskedBandit(WorldModel):
+    """A generic model with the ``action_mask`` capability: row ``b`` may act through its first ``b + 1`` dims."""
+
+    def step(self, state, action):
+        return state
+
+    def reward(self, state, action, next_state):
+        return -((action - 0.5) ** 2).sum(-1)
+
+    def action_mask(self, state):
+        a = torch.arange(3, device=state.device)
+        return (a[None, :] <= state[..., 0].long()[..., None]).float()
+
+
+def test_mppi_keeps_a_generic_per_row_action_mask_and_other_planners_refuse_one():
+    states = torch.tensor([[0.0], [1.0], [2.0]])
+    planner = MPPI(horizon=2, samples=64, iterations=3, action_low=-1.0, action_high=1.0, action_dim=3, seed=0)
+    r = MPC(_MaskedBandit(), planner, discount=1.0, terminal_value=False).plan(states)
+    mask = torch.tensor([[1.0, 0, 0], [1, 1, 0], [1, 1, 1]])
+    assert torch.equal(r.actions * (1 - mask[:, None]), torch.zeros_like(r.actions))
+    assert (r.actions[mask[:, None].expand_as(r.actions) > 0] > 0).all()  # the used dims go towards 0.5
+    with pytest.raises(ValueError, match="CEM does not keep an action mask"):
+        MPC(_MaskedBandit(), CEM(horizon=2, samples=16, elites=4, action_low=-1.0, action_high=1.0, action_dim=3),
+            terminal_value=False).plan(states)
+    with pytest.raises(ValueError, match="action_mask holds action dims at 0, outside the bounds"):
+        MPC(_MaskedBandit(), MPPI(horizon=2, samples=8, action_low=0.2, action_high=1.0, action_dim=3),
+            terminal_value=False).plan(states)
+
+
+# ---------------------------------------------------------------------------------------------- the agent
+def test_multitask_agent_builds_one_model_with_per_task_discounts_and_sizes():
+    agent = mt_agent(CLASSIC, max_episode_steps=None)
+    assert agent.tasks == ("cartpole-balance", "MountainCarContinuous-v0")
+    assert (agent.obs_dims, agent.action_dims, agent.obs_dim, agent.action_dim) == ((4, 2), (1, 1), 4, 1)
+    assert agent.episode_limits == (200, 999)
+    assert agent.discounts == (heuristic_discount(200), heuristic_discount(999)) and agent.discounts[0] < 0.99
+    for mpc, d in zip(agent.mpcs, agent.discounts, strict=True):
+        assert mpc.objective.discount == d
+    assert agent.model_config.tasks == agent.tasks and agent.model_config.action_dims == (1, 1)
+    assert agent.seed_steps == 40  # the debug preset's; by default sum(max(1000, 5 episodes)) over the tasks
+    unlimited = tdmpc2_preset(CLASSIC, "debug", seed_steps=None, max_episode_steps=None)
+    assert TDMPC2(config=unlimited).seed_steps == max(1000, 5 * 200) + max(1000, 5 * 999)
+    assert tdmpc2_preset(CLASSIC, "small").steps == 2 * tdmpc2_preset("cartpole-balance", "small").steps
+    for bad, match in [("cartpole-balance,cartpole-balance", "more than once"), ("cartpole-balance,", "blanks")]:
+        with pytest.raises(ValueError, match=match):
+            TDMPC2Config(env=bad)
+    with pytest.raises(ValueError, match="one entry per task"):
+        TDMPC2Config(env=CLASSIC, action_repeat=[2])
+    with pytest.raises(ValueError, match="unknown environment 'nope'"):
+        TDMPC2(config=tdmpc2_preset("cartpole-balance,nope", "debug"))
+    with pytest.raises(ValueError, match="pass task= one of cartpole-balance, MountainCarContinuous-v0"):
+        agent.evaluate(1)
+    with pytest.raises(ValueError, match="unknown task 'x'"):
+        agent.for_task("x")
+
+
+def test_multitask_training_round_robin_tagged_replay_masked_actions_and_batches_across_tasks(monkeypatch):
+    agent = mt_agent(MIXED)
+    seen = {}
+    real = agent._losses
+
+    def spy(*args, **kwargs):
+        seen.setdefault("task", []).append(kwargs["task"].clone())
+        seen.setdefault("discount", []).append(kwargs["discount"].clone())
+        return real(*args, **kwargs)
+
+    agent._losses = spy
+    rows = agent.learn()
+    tasks = [e.info["task"] for e in agent.buffer]
+    assert tasks == [i % 2 for i in range(len(tasks))] and len(tasks) >= 3  # round-robin from task 0
+    for e in agent.buffer:
+        assert e.obs.shape[1] == 6 and e.action.shape[1] == 2
+        if e.info["task"] == 0:  # cartpole: padded observation and action dims are exactly zero, seed or planned
+            assert (e.obs[:, 4:] == 0).all() and (e.action[:, 1:] == 0).all()
+    assert {e.info["kind"] for e in agent.buffer if e.info["task"] == 0} == {"seed", "mpc"}
+    train = [r for r in rows if r["kind"] != "eval"]
+    assert [r["task"] for r in train] == [agent.tasks[t] for t in tasks]
+    final = [r for r in rows if r.get("final")]
+    assert [r["task"] for r in final] == list(agent.tasks)
+    # env steps count each task's action repeat (cartpole 1, dmc 2)
+    assert agent.env_steps == sum(len(e) * (1 if e.info["task"] == 0 else 2) for e in agent.buffer) >= 120
+    batch_tasks = torch.cat(seen["task"])
+    assert set(batch_tasks.tolist()) == {0, 1}  # batches are drawn across the tasks
+    d = torch.tensor(agent.discounts)
+    for t, disc in zip(seen["task"], seen["discount"], strict=True):
+        assert torch.equal(disc, d[t])
+
+
+def test_multitask_save_load_plans_the_same_and_a_task_agent_acts_in_its_own_sizes(tmp_path):
+    agent = mt_agent(MIXED)
+    agent.learn()
+    agent.save(tmp_path / "agent")
+    twin = TDMPC2.load(tmp_path / "agent")
+    assert twin.tasks == agent.tasks
+    for name, a_dim, o_dim in (("cartpole-balance", 1, 4), ("dmc:reacher-easy", 2, 6)):
+        mine, theirs = agent.for_task(name), twin.for_task(name)
+        env = mine.make_env()
+        assert env.observation_space.shape == (o_dim,) and env.action_space.shape == (a_dim,)
+        obs, _ = env.reset(seed=1)
+        mine.reset(0)
+        theirs.reset(0)
+        for _ in range(2):
+            a1, a2 = mine.act(obs, explore=True), theirs.act(obs, explore=True)
+            assert a1.shape == (a_dim,)
+            np.testing.assert_array_equal(a1, a2)
+            obs, *_ = env.step(a1)
+        assert mine.evaluate(1, seed=3) == agent.evaluate(1, seed=3, task=name)
+
+
+@pytest.mark.parametrize("ablation", [dict(action_mask=False), dict(task_dim=0)])
+def test_ablations_train(ablation):
+    agent = mt_agent(MIXED, steps=80, **ablation)
+    if "task_dim" in ablation:
+        assert agent.model._task_emb is None and agent.model._action_masks is not None
+    else:
+        assert agent.model._task_emb is not None and agent.model._action_masks is None
+        assert agent.model.for_task(0).action_mask is None
+    rows = agent.learn()
+    assert agent.updates > 0 and all(np.isfinite(r["ret"]) for r in rows)
+
+
+# ---------------------------------------------------------------------------------------------- the CLI
+def _cli(*args: str):
+    return CliRunner().invoke(cli, list(args))
+
+
+def test_cli_train_eval_resume_a_two_task_run(tmp_path):
+    pytest.importorskip("dm_control")
+    run = tmp_path / "run"
+    base = ["train", "tdmpc2", "--env", MIXED, "--preset", "debug", "--seed-steps", "40", "--set",
+            "max_episode_steps=20", "--no-tensorboard"]
+    res = _cli(*base, "--steps", "100", "--out", str(run))
+    assert res.exit_code == 0, res.output
+    record = json.loads(res.stdout.strip().splitlines()[-1])
+    assert record["tasks"] == ["cartpole-balance", "dmc:reacher-easy"] and record["action_repeats"] == [1, 2]
+    assert set(record["eval_returns"]) == set(record["tasks"])
+    config = json.loads((run / "config.json").read_text())
+    assert config["config"]["env"] == MIXED and config["tasks"] == record["tasks"]
+    rows = (run / "metrics.csv").read_text().splitlines()
+    assert rows[0].split(",").count("task") == 1 and sum(",True" in r for r in rows) == 2  # final row per task
+    # eval: one task at a time, named
+    ev = _cli("eval", str(run), "--episodes", "1", "--task", "dmc:reacher-easy")
+    assert ev.exit_code == 0, ev.output
+    out = json.loads(ev.stdout.strip().splitlines()[-1])
+    assert (out["env"], out["task"], out["action_repeat"]) == ("dmc:reacher-easy", "dmc:reacher-easy", 2)
+    missing = _cli("eval", str(run), "--episodes", "1")
+    assert missing.exit_code == 2 and "evaluate one with --task NAME" in missing.output
+    assert "cartpole-balance, dmc:reacher-easy" in missing.output
+    bad = _cli("eval", str(run), "--episodes", "1", "--task", "dmc:walker-walk")
+    assert bad.exit_code == 2 and "unknown task 'dmc:walker-walk'" in bad.output
+    # resume: continues from the stored episodes, round-robin going on
+    again = _cli("train", "tdmpc2", "--out", str(run), "--resume", "--steps", "160", "--no-tensorboard")
+    assert again.exit_code == 0, again.output
+    agent = TDMPC2.load(run)
+    resumed = json.loads(again.stdout.strip().splitlines()[-1])
+    assert resumed["resumed"] and resumed["env_steps"] >= 160 and resumed["updates"] > record["updates"]
+    from recede.data import ReplayBuffer
+
+    tasks = [e.info["task"] for e in ReplayBuffer(run / "replay")]
+    assert tasks == [i % 2 for i in range(len(tasks))]
+    assert agent.tasks == tuple(record["tasks"])
+
+
+def test_cli_names_a_bad_task_list(tmp_path):
+    res = _cli("train", "tdmpc2", "--env", "cartpole-balance,nope", "--preset", "debug", "--no-tensorboard")
+    assert res.exit_code == 2 and "unknown environment 'nope' in --env 'cartpole-balance,nope'" in res.output
+    res = _cli("train", "tdmpc2", "--env", "cartpole-balance,cartpole-balance", "--preset", "debug",
+               "--no-tensorboard", "--out", str(tmp_path / "run"))
+    assert res.exit_code == 2 and "more than once" in res.output
+    res = _cli("train", "tdmpc2", "--env", CLASSIC, "--preset", "debug", "--action-repeat", "2,x")
+    assert res.exit_code == 2 and "comma-separated ints" in res.output
