@@ -363,3 +363,19 @@ def test_cli_names_a_bad_task_list(tmp_path):
     assert res.exit_code == 2 and "more than once" in res.output
     res = _cli("train", "tdmpc2", "--env", CLASSIC, "--preset", "debug", "--action-repeat", "2,x")
     assert res.exit_code == 2 and "comma-separated ints" in res.output
+
+
+def test_the_multitask_example_runs(tmp_path, monkeypatch, capsys):
+    pytest.importorskip("dm_control")
+    import runpy
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "tdmpc2_multitask.py"
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", [str(script)])
+    runpy.run_path(str(script), run_name="__main__")
+    assert "dmc:reacher-easy: return" in capsys.readouterr().out
+    monkeypatch.setattr(sys, "argv", [str(script), "runs/example-tdmpc2-multitask", "dmc:cartpole-balance"])
+    runpy.run_path(str(script), run_name="__main__")
+    assert "dmc:cartpole-balance: return" in capsys.readouterr().out
