@@ -379,3 +379,43 @@ def test_the_multitask_example_runs(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", [str(script), "runs/example-tdmpc2-multitask", "dmc:cartpole-balance"])
     runpy.run_path(str(script), run_name="__main__")
     assert "dmc:cartpole-balance: return" in capsys.readouterr().out
+
+
+def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path, monkeypatch):
+    pytest.importorskip("dm_control")
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "tdmpc2_multitask.py"
+    spec = importlib.util.spec_from_file_location("tdmpc2_multitask_benchmark", script)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    # the one-task figures the report sets beside (benchmarks/results/tdmpc2.json's groups)
+    (tmp_path / "tdmpc2.json").write_text(json.dumps({"settings": [
+        dict(task="balance", action_repeat=2, seed_steps=None, tau=0.05, execute="mean", other="–", seeds=[0, 1, 2],
+             mean_return=950.4),
+        dict(task="reacher", action_repeat=4, seed_steps=None, tau=0.05, execute="mean",
+             other="lr=0.001, std_min_start=0.5", seeds=[0, 1, 2, 3, 4], mean_return=596.7)]}))
+    for ablation in ("none", "no-mask"):
+        res = bench.run(("balance", "reacher"), 0, 160, ablation=ablation, preset="debug", final_eval=1,
+                        settings={"seed_steps": 30, "max_episode_steps": 20})
+        assert res["config"]["action_repeat"] == [2, 4] and res["config"]["lr"] == 1e-3
+        assert res["config"]["action_mask"] == (ablation == "none")
+        assert set(res["per_task"]) == {"balance", "reacher"} and res["updates"] > 0
+        for key, repeat in (("balance", 2), ("reacher", 4)):
+            mine = res["per_task"][key]
+            assert mine["action_repeat"] == repeat and len(mine["final_eval_returns"]) == 1
+            assert res["per_task"][key]["env_steps"] >= 80
+        path = bench.result_file(res)
+        name = f"tdmpc2_multitask_balance+reacher_{ablation}_max_episode_steps20_seed_steps30_debug_s0.json"
+        assert path.name == name
+        bench.atomic_write_json(path, res)
+    bench.report()
+    md = (tmp_path / "tdmpc2_multitask.md").read_text()
+    table = json.loads((tmp_path / "tdmpc2_multitask.json").read_text())["runs"]
+    assert {(t["ablation"], t["task"]) for t in table} == {(a, k) for a in ("none", "no-mask")
+                                                           for k in ("balance", "reacher")}
+    assert all(t["single_task"] in (950.4, 596.7) for t in table)
+    costs = [t["cost"] for t in table if t["ablation"] == "no-mask"]
+    assert all(c is not None for c in costs) and "| no-mask |" in md and (tmp_path / "tdmpc2_multitask.png").is_file()
