@@ -12,6 +12,7 @@ from recede.algos.tdmpc2 import (  # noqa: E402
     TDMPC2,
     TDMPC2_PRESETS,
     TDMPC2Config,
+    TDMPC2Task,
     heuristic_discount,
     policy_loss,
     td_targets,
@@ -20,8 +21,8 @@ from recede.algos.tdmpc2 import (  # noqa: E402
     tdmpc2_preset,
 )
 
-__all__ += ["TDMPC2", "TDMPC2Config", "tdmpc2_preset", "TDMPC2_PRESETS", "td_targets", "tdmpc2_losses",
-            "policy_loss", "heuristic_discount", "tdmpc2_planner"]
+__all__ += ["TDMPC2", "TDMPC2Config", "TDMPC2Task", "tdmpc2_preset", "TDMPC2_PRESETS", "td_targets",
+            "tdmpc2_losses", "policy_loss", "heuristic_discount", "tdmpc2_planner"]
 
 from recede.algos.muzero import (  # noqa: E402
     MUZERO_PRESETS,
