@@ -17,7 +17,9 @@ third tasks TD-MPC2's 2), and the reacher figure's learning rate 1e-3 and std-fl
 setting for the whole model; balance's one-task 950 is at 3e-4 without the schedule, 935 with the schedule).
 Episodes alternate between the tasks (round-robin), so each task gets 20k env steps, its own one-task agent
 steps (balance 10k, reacher 5k) and one update per agent step; the seed phase is each task's one-task one (5
-episodes), in all. ``--set NAME=VALUE`` changes any other setting (kept in the result and its name).
+episodes), in all. Batches are drawn uniformly over all stored steps, so a task's share of them is its share of the
+agent steps (balance 2/3, reacher 1/3): each task gets as many sampled sequences as in its one-task run.
+``--set NAME=VALUE`` changes any other setting (kept in the result and its name).
 
 Each task's figure is the mean of ``--final-eval`` (10) noise-free episodes at the end, as in benchmarks/tdmpc2.py.
 Ablations on the same seeds: ``no-mask`` (``action_mask=False``: the policy, MPPI and the seed actions leave a

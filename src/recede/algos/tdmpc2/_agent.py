@@ -18,6 +18,15 @@ Two conventions worth knowing:
 - **Temperature.** Our MPPI weighs ``exp(R / temperature)``; TD-MPC2's ``temperature=0.5`` multiplies the
   advantage, so the same search is ``temperature=2.0`` here.
 
+**Several tasks** (``env="dmc:cartpole-balance,dmc:reacher-easy"``, Hansen et al. 2024's multi-task model, online):
+one :class:`~recede.models.TDMPC2Model` for all tasks, observations zero-padded and actions of the largest size
+(:func:`~recede.envs.pad_env`), a task embedding and per-task action masks in the model, one MPC (planner, warm
+start, discount from the task's episode length) per task over ``model.for_task(i)``. Episodes are collected
+round-robin over the tasks into one replay, each tagged ``info["task"]``; batches are drawn across all of them,
+with each sequence's task and discount; evaluations write one row per task (``task`` column).
+:meth:`TDMPC2.for_task` gives the agent of one task in its own sizes (``recede eval RUN --task NAME``). A one-task
+run is the one-task case of the same code, with the same numbers as before multi-task existed.
+
 The recipe acts with MPPI's weighted mean (``execute="mean"``) plus ``std``-scaled exploration noise while
 training; ``execute="sample"`` acts as TD-MPC2 does, with one elite drawn by its weight (the warm start is the
 weighted mean either way). The mean is the default, the setting the ``small`` preset's results were measured
@@ -60,7 +69,9 @@ class TDMPC2(StepBudgetAgent):
     """The TD-MPC2 agent and its training loop (``TDMPC2("dmc:cartpole-balance").learn()``).
 
     Args:
-        env: a ``recede.envs`` name or a Gymnasium env (actions in ``[-1, 1]``).
+        env: a ``recede.envs`` name or a Gymnasium env (actions in ``[-1, 1]``); comma-separated names: one model for
+            several tasks (see the module docstring), whose ``act``, ``make_env`` and ``evaluate`` then take ``task``
+            and whose :meth:`for_task` gives one task's agent.
         config: a :class:`TDMPC2Config` (default: the ``"small"`` preset of the env).
         run_dir: where to keep the run; ``None``: memory only.
         resume: continue the run in ``run_dir`` (its ``config.json`` wins over ``config``).
@@ -311,6 +322,8 @@ class TDMPC2(StepBudgetAgent):
         grad_norm = torch.nn.utils.clip_grad_norm_(m.encoder_parameters() + m.model_parameters(), c.grad_clip_norm)
         self.optim.step()
         q_params = list(m._Qs.parameters())
+        if m._task_emb is not None:  # the policy sees the task embedding too, but its loss trains only the policy
+            q_params += list(m._task_emb.parameters())
         for p in q_params:
             p.requires_grad_(False)  # the policy loss moves only the policy
         try:
