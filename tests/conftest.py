@@ -88,3 +88,24 @@ def pendulum_starts(b: int, seed: int = 0) -> torch.Tensor:
     theta = (torch.rand(b, generator=g) * 2 - 1) * torch.pi
     speed = (torch.rand(b, generator=g) * 2 - 1) * 2.0
     return torch.stack([theta, speed], dim=-1)
+
+
+GOLDEN_DIR = __import__("pathlib").Path(__file__).parent / "golden"
+
+
+def check_golden(name: str, got: dict, compare: Callable[[dict, dict], None], test_file: str) -> None:
+    """Compare ``got`` (a JSON-able record) with ``tests/golden/<name>`` through ``compare(got, saved)``; with
+    ``RECEDE_REGEN_GOLDEN=1`` rewrite the file instead (atomically) and skip."""
+    import json
+
+    path = GOLDEN_DIR / name
+    got = json.loads(json.dumps(got))
+    if os.environ.get("RECEDE_REGEN_GOLDEN") == "1":
+        GOLDEN_DIR.mkdir(exist_ok=True)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(got, indent=1) + "\n")
+        tmp.replace(path)
+        pytest.skip(f"regenerated {path.name}")
+    if not path.exists():
+        pytest.fail(f"{path} is missing: run RECEDE_REGEN_GOLDEN=1 python -m pytest tests/{test_file}")
+    compare(got, json.loads(path.read_text()))

@@ -8,18 +8,14 @@ and review the diff of ``tests/golden/*.json``.
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-from pathlib import Path
 
 import pytest
 import torch
+from conftest import check_golden
 
 from recede import CEM, ICEM, MPPI, Objective
 from recede.models.oracles import PendulumModel
 
-GOLDEN = Path(__file__).parent / "golden"
-REGEN = os.environ.get("RECEDE_REGEN_GOLDEN") == "1"
 TOL = 1e-5
 
 BOUNDS = dict(horizon=6, action_low=-2.0, action_high=2.0, seed=0)
@@ -71,14 +67,5 @@ def _compare(got, want, where: str) -> None:
 
 @pytest.mark.parametrize("name", sorted(PLANNERS))
 def test_golden_plan_result(name: str) -> None:
-    path = GOLDEN / f"{name}_pendulum.json"
-    got = json.loads(json.dumps(_record(name)))
-    if REGEN:
-        GOLDEN.mkdir(exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(got, indent=1) + "\n")
-        tmp.replace(path)
-        pytest.skip(f"regenerated {path.name}")
-    if not path.exists():
-        pytest.fail(f"{path} is missing: run RECEDE_REGEN_GOLDEN=1 python -m pytest tests/test_golden.py")
-    _compare(got, json.loads(path.read_text()), name)
+    check_golden(f"{name}_pendulum.json", _record(name), lambda got, saved: _compare(got, saved, name),
+                 "test_golden.py")

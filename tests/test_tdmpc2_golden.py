@@ -9,23 +9,21 @@ bit for bit (same machine and torch build as the file was written with).
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import check_golden
 
 from recede.algos import TDMPC2, tdmpc2_preset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-GOLDEN = Path(__file__).parent / "golden"
 # cartpole-balance: one action dim, episodic (a termination head); dmc:reacher-easy: two action dims, action
 # repeat 2, no termination head
 ENVS = {"cartpole-balance": "tdmpc2_single_task.json", "dmc:reacher-easy": "tdmpc2_single_task_reacher.json"}
-REGEN = os.environ.get("RECEDE_REGEN_GOLDEN") == "1"
 EXACT = os.environ.get("RECEDE_GOLDEN_EXACT") == "1"
 
 
@@ -112,14 +110,5 @@ def _compare(got, want, where: str) -> None:
 def test_one_task_tdmpc2_matches_its_golden_file(env_name):
     if env_name.startswith("dmc:"):
         pytest.importorskip("dm_control")
-    path = GOLDEN / ENVS[env_name]
-    got = json.loads(json.dumps(_record(env_name)))
-    if REGEN:
-        GOLDEN.mkdir(exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(got, indent=1) + "\n")
-        tmp.replace(path)
-        pytest.skip(f"regenerated {path.name}")
-    if not path.exists():
-        pytest.fail(f"{path} is missing: run RECEDE_REGEN_GOLDEN=1 python -m pytest {Path(__file__).name}")
-    _compare(got, json.loads(path.read_text()), env_name)
+    check_golden(ENVS[env_name], _record(env_name), lambda got, saved: _compare(got, saved, env_name),
+                 Path(__file__).name)
