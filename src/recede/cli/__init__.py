@@ -37,3 +37,9 @@ train.add_command(_planet)
 from recede.cli._muzero import play as _play  # noqa: E402
 
 cli.add_command(_play)
+
+from recede.cli._report import report as _report  # noqa: E402
+from recede.cli._sweep import sweep as _sweep  # noqa: E402
+
+cli.add_command(_sweep)
+cli.add_command(_report)
