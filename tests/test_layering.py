@@ -17,7 +17,9 @@ ALLOWED = {
     "planners": set(),  # only an objective (a callable) or a recurrent function: no model, no objective
     "control": {"models", "objectives", "planners"},
     "algos": {"envs", "data", "models", "objectives", "planners", "control"},
-    "cli": {"envs", "data", "models", "objectives", "planners", "control", "algos"},
+    # many runs: schedules run directories of recede train (beside cli, which alone reads sweep files)
+    "sweep": {"envs", "data", "models", "objectives", "planners", "control", "algos"},
+    "cli": {"envs", "data", "models", "objectives", "planners", "control", "algos", "sweep"},
 }
 
 
@@ -52,7 +54,22 @@ def test_layer_imports_only_lower_layers(layer):
 
 def test_private_utilities_import_no_layer():
     for path in sorted(SRC.glob("_*.py")):
-        if path.name == "__init__.py":
+        if path.name in ("__init__.py", "__main__.py"):  # the package and its entry point sit above every layer
             continue
         imported = _recede_imports(path)
         assert not imported, f"{path.name} imports {sorted(imported)}: root utilities must stay below every layer"
+
+
+_CONFIG_READERS = {"click", "argparse", "tomllib", "tomli", "yaml", "configparser"}
+
+
+def test_only_cli_parses_arguments_or_reads_config_files():
+    for path in sorted(SRC.rglob("*.py")):
+        if path.relative_to(SRC).parts[0] == "cli":
+            continue
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module] if isinstance(node, ast.ImportFrom) and node.module else [])
+            bad = {n.split(".")[0] for n in names} & _CONFIG_READERS
+            assert not bad, f"{path.relative_to(SRC)} imports {sorted(bad)}: only cli/ parses arguments or config files"

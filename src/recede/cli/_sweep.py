@@ -126,7 +126,7 @@ def _validate(spec: Any, valid: set[str]) -> None:
             continue
         seen.add(key)
         try:
-            command.make_context(f"recede train {recipe}", args, resilient_parsing=False)
+            command.make_context(f"recede train {recipe}", list(args))  # (click consumes the list it parses)
         except click.exceptions.Exit:
             raise
         except click.ClickException as e:

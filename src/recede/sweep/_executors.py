@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import logging
-import threading
 from typing import Any
 
-from recede.sweep._run import run_one
+from recede.sweep._run import StopSignal, run_one
 
 __all__ = ["LocalExecutor", "RayExecutor", "make_executor", "ray_available"]
 
@@ -41,7 +40,7 @@ class LocalExecutor:
 
     def __init__(self, workers: int) -> None:
         self.workers = workers
-        self._stop = threading.Event()
+        self._stop = StopSignal()
         self._pool = cf.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="recede-sweep")
         self.startup_s = 0.0
 

@@ -35,8 +35,8 @@ from typing import Any
 
 from recede._io import atomic_write_json, read_json
 
-__all__ = ["run_one", "run_dir", "log_path", "read_record", "has_checkpoint", "latest_metrics", "launches",
-           "MANIFEST", "RECORD", "HEADER"]
+__all__ = ["run_one", "StopSignal", "run_dir", "log_path", "read_record", "has_checkpoint", "latest_metrics",
+           "launches", "MANIFEST", "RECORD", "HEADER"]
 
 MANIFEST = "sweep.json"
 RECORD = "sweep_result.json"
@@ -103,9 +103,7 @@ def latest_metrics(path: str | os.PathLike) -> dict[str, Any]:
 def _src_dir() -> str | None:
     """The folder recede is imported from, when it is a source tree (not site-packages): the child imports the
     same recede even if the sweep found it through ``sys.path`` alone."""
-    import recede
-
-    root = Path(recede.__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]  # .../recede/sweep/_run.py -> the folder holding recede/
     return None if root.name in ("site-packages", "dist-packages") else str(root)
 
 
@@ -140,6 +138,41 @@ def _pdeathsig() -> Any:
 
 
 _PREEXEC = _pdeathsig()
+
+
+class StopSignal:
+    """The local pool's stop: once :meth:`set`, every child registered with it gets SIGTERM at once (not at its
+    launcher's next look), and a child launched later is stopped as soon as it starts."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self._procs: set[subprocess.Popen] = set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def add(self, proc: subprocess.Popen) -> bool:
+        """Register a running child; ``False`` (and the child not registered) when already set."""
+        with self._lock:
+            if self._event.is_set():
+                return False
+            self._procs.add(proc)
+            return True
+
+    def discard(self, proc: subprocess.Popen) -> None:
+        with self._lock:
+            self._procs.discard(proc)
+
+    def set(self) -> None:
+        with self._lock:
+            self._event.set()
+            procs = list(self._procs)
+        for proc in procs:
+            try:
+                os.killpg(proc.pid, signal.SIGTERM)
+            except (ProcessLookupError, PermissionError):
+                pass
 
 
 def _stop_child(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
@@ -177,7 +210,7 @@ def _tail(log: Path, start: int) -> list[str]:
     return [line.rstrip() for line in text.splitlines() if line.strip()][-_TAIL:]
 
 
-def run_one(task: dict[str, Any], stop: threading.Event | None = None) -> dict[str, Any]:
+def run_one(task: dict[str, Any], stop: StopSignal | None = None) -> dict[str, Any]:
     """Run one attempt of one run of a sweep and write its record; returns the record.
 
     ``task``: ``{"sweep_dir", "name", "args", "attempt", "resume"}`` (``args``: the arguments after ``recede``,
@@ -210,6 +243,9 @@ def run_one(task: dict[str, Any], stop: threading.Event | None = None) -> dict[s
         return _finish(rd, record, t0)
     out = b""
     try:
+        if stop is not None and not stop.add(proc):
+            _stop_child(proc)
+            return {"run": name, "state": "interrupted", "attempt": attempt}
         while True:
             try:
                 out, _ = proc.communicate(timeout=0.5)
@@ -221,6 +257,9 @@ def run_one(task: dict[str, Any], stop: threading.Event | None = None) -> dict[s
     except BaseException:
         _stop_child(proc)
         raise
+    finally:
+        if stop is not None:
+            stop.discard(proc)
     text = out.decode("utf-8", errors="replace")
     with open(log, "ab") as f:
         f.write(out)
