@@ -281,3 +281,15 @@ def test_sweep_library_api_runs_and_reports_status(tmp_path):
     assert result.to_dict()["runs"][0]["run_dir"] == str(tmp_path / "api" / "cartpole-balance/default/seed-0")
     again = Sweep(spec, tmp_path / "api", executor="local").run(resume=True)
     assert again.executor is None and again.runs[0].attempts == 0  # nothing to run
+
+
+def test_sweep_overhead_benchmark_runs_in_its_quick_mode(tmp_path):
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "sweep_overhead.py"
+    proc = subprocess.run([sys.executable, str(script), "--quick", "--executors", "local", "--results", str(tmp_path)],
+                          env=_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads((tmp_path / "sweep_overhead_quick.json").read_text())
+    local = data["executors"]["local"]
+    assert data["quick"] and data["runs"] == 2 and len(local["child_walls_s"]) == 2
+    assert local["wall_s"] > 0 and local["ratio"] == pytest.approx(local["wall_s"] / data["alone"]["wall_s"], rel=1e-2)
+    assert data["provenance"]["versions"]["torch"]

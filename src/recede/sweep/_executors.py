@@ -94,7 +94,12 @@ class RayExecutor:
                 ray.init(num_cpus=max(workers * cpus_per_run, cpus_per_run), include_dashboard=False, **common)
             else:
                 ray.init(address=address, **common)
-        self._remote = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(run_one)
+        from ray import cloudpickle
+
+        from recede.sweep import _run
+
+        cloudpickle.register_pickle_by_value(_run)  # a worker runs run_one without importing recede (torch)
+        self._remote = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_run.run_one)
         self._tasks: dict[Any, dict[str, Any]] = {}
         self.startup_s = time.perf_counter() - t0
 

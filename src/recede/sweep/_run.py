@@ -14,7 +14,9 @@ Layout of a sweep directory::
 
 Both executors call :func:`run_one`, in a thread of the sweep (the local pool) or in a Ray worker; it launches
 the child in a session of its own, tied to its launcher's life on Linux (``PR_SET_PDEATHSIG``), so a killed
-sweep or worker leaves no run behind writing into the directory.
+sweep or worker leaves no run behind writing into the directory. :func:`run_one` and what it calls use the
+standard library only: Ray ships them to its workers by value, so a worker starts a run without importing recede
+(or torch) itself.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from recede._io import atomic_write_json, read_json
+from recede._io import read_json
 
 __all__ = ["run_one", "StopSignal", "run_dir", "log_path", "read_record", "has_checkpoint", "latest_metrics",
            "launches", "MANIFEST", "RECORD", "HEADER"]
@@ -117,6 +119,32 @@ def _child_env() -> dict[str, str]:
     return env
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() gives; mkstemp's 0600 would hide the record from other users
+
+
+def _write_record(path: Path, record: dict[str, Any]) -> None:
+    """Write ``record`` as JSON through a temporary file and a rename (as ``recede._io`` does: a kill at any moment
+    leaves the old file or the new one)."""
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(record, indent=2) + "\n")
+        os.chmod(tmp, _FILE_MODE)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def _pdeathsig() -> Any:
     """A ``preexec_fn`` that makes the child receive SIGTERM when the thread that launched it dies (Linux)."""
     if not sys.platform.startswith("linux"):
@@ -135,9 +163,6 @@ def _pdeathsig() -> Any:
         prctl(1, term, 0, 0, 0)  # PR_SET_PDEATHSIG
 
     return preexec
-
-
-_PREEXEC = _pdeathsig()
 
 
 class StopSignal:
@@ -237,7 +262,7 @@ def run_one(task: dict[str, Any], stop: StopSignal | None = None) -> dict[str, A
     try:
         with open(log, "ab") as f:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=f, stdin=subprocess.DEVNULL,
-                                    env=_child_env(), start_new_session=True, preexec_fn=_PREEXEC)
+                                    env=_child_env(), start_new_session=True, preexec_fn=_pdeathsig())
     except OSError as e:
         record.update(state="failed", exit_code=None, error=f"could not start the run: {e}", log_tail=[])
         return _finish(rd, record, t0)
@@ -284,5 +309,5 @@ def run_one(task: dict[str, Any], stop: StopSignal | None = None) -> dict[str, A
 
 def _finish(rd: Path, record: dict[str, Any], t0: float) -> dict[str, Any]:
     record.update(wall_s=round(time.perf_counter() - t0, 2), finished=round(time.time(), 3))
-    atomic_write_json(rd / RECORD, record)
+    _write_record(rd / RECORD, record)
     return record
