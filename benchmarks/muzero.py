@@ -10,7 +10,10 @@ episodes within 30k environment steps. Wall time, env steps and seeds are record
     python benchmarks/muzero.py --env connect4 --seeds 0   # no target: issue 4's "if time allows"
 
 Each run trains for its preset's env-step budget (so its result does not depend on how busy the machine is);
-``--minutes`` adds a wall-time safety stop, and a run it cuts short is marked ``stopped_by``.
+``--minutes`` adds a wall-time safety stop, and a run it cuts short is marked ``stopped_by``. The seeds train as a
+``recede sweep`` (``recede.sweep``): each is ``recede train muzero --env ENV --preset default --seed N`` in a run
+directory of its own (``--out`` keeps them; ``--workers 2`` trains two at once), and each trained agent is then
+loaded from its directory and evaluated here.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +30,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import provenance  # noqa: E402
 
-from recede.algos import MuZero, muzero_preset
 from recede.algos.muzero import evaluate_returns, play_vs_expert
 
 RESULTS = Path(__file__).parent / "results"
@@ -37,36 +39,58 @@ PUBLISHED = {"tictactoe": "LightZero MuZero vs its bot: ~0.8-0.9 win+draw rate a
 BOARDS = ("tictactoe", "connect4")
 
 
-def run_one(env: str, seed: int, minutes: float | None, out: Path | None, threads: int, env_steps: int | None) -> dict:
-    torch.set_num_threads(threads)
-    overrides: dict = {} if minutes is None else {"max_minutes": minutes}
+def train_seeds(env: str, seeds: list[int], minutes: float | None, out: Path | None, threads: int,
+                env_steps: int | None, *, preset: str = "default", workers: int = 1,
+                executor: str = "local") -> list[dict]:
+    """Train every seed through ``recede sweep``'s library (each run is ``recede train muzero --env ENV --preset
+    PRESET --seed N ...`` in a run directory of its own), then evaluate each trained agent as this benchmark always
+    has: 100 games per side against the expert (seeds 1000 + seed, 2000 + seed), or 10 episodes (seed 10 000 +
+    seed). ``out``: keep the sweep (its run directories) there; an existing sweep there is resumed."""
+    from recede.algos import load_agent
+    from recede.sweep import Sweep, SweepSpec
+
+    flags = ["--preset", preset, "--no-tensorboard"]
+    if minutes is not None:
+        flags += ["--minutes", f"{minutes:g}"]
     if env_steps is not None:
-        overrides["env_steps"] = env_steps
-    config = muzero_preset(env, "default", seed=seed, **overrides)
-    run_dir = None if out is None else out / f"muzero-{env}-s{seed}"
-    agent = MuZero(config=config, run_dir=run_dir, tensorboard=False)
-    start = time.perf_counter()
+        flags += ["--env-steps", str(env_steps)]
+    spec = SweepSpec("muzero", [env], seeds, flags=flags, threads=threads)
 
-    def cb(e: dict) -> None:
-        if e["event"] == "report":
-            print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in e.items()}), flush=True)
+    def show(statuses: list) -> None:
+        for st in statuses:
+            if st.state in ("done", "failed") and st.name not in shown:
+                shown.add(st.name)
+                print(f"{st.name}: {st.state}" + (f" ({st.error})" if st.error else
+                                                  f", {st.env_steps} env steps, {st.elapsed_s:.0f} s"), flush=True)
 
-    summary = agent.train(callback=cb)
-    wall = time.perf_counter() - start
-    rec = {"env": env, "seed": seed, "env_steps": agent.env_steps, "updates": agent.updates, "games": agent.games,
-           "train_wall_s": round(wall, 1), "threads": threads, "config": config.to_dict(),
-           "stopped_by": summary.get("stopped_by"),
-           "run_dir": None if run_dir is None else str(run_dir)}
-    if env in BOARDS:
-        first = play_vs_expert(agent, 100, agent_first=True, seed=1000 + seed)
-        second = play_vs_expert(agent, 100, agent_first=False, seed=2000 + seed)
-        met = first["losses"] == 0 and second["losses"] == 0 and wall <= 1800
-        rec.update(first=first, second=second, target_met=bool(met) if env == "tictactoe" else None)
-    else:
-        rets = evaluate_returns(agent, 10, seed=10_000 + seed)
-        rec.update(eval_returns=rets, eval_mean=float(np.mean(rets)),
-                   target_met=bool(np.mean(rets) >= 475 and agent.env_steps <= 30_000))
-    return rec
+    shown: set[str] = set()
+    with tempfile.TemporaryDirectory(prefix="muzero_bench_") as tmp:
+        where = out if out is not None else Path(tmp) / "sweep"
+        result = Sweep(spec, where, workers=workers, executor=executor, retries=0).run(
+            resume=(where / "sweep.json").is_file(), on_update=show)
+        failed = [r for r in result.runs if r.state != "done"]
+        if failed:
+            raise SystemExit(f"{len(failed)} run(s) failed: " + "; ".join(f"{r.name}: {r.error}" for r in failed))
+        torch.set_num_threads(threads)
+        records = []
+        for seed, r in zip(seeds, result.runs, strict=True):
+            agent = load_agent(r.run_dir)
+            row = r.result
+            rec = {"env": env, "seed": seed, "env_steps": agent.env_steps, "updates": agent.updates,
+                   "games": agent.games, "train_wall_s": round(float(row["wall_s"]), 1), "threads": threads,
+                   "config": agent.config.to_dict(), "stopped_by": row.get("stopped_by"),
+                   "run_dir": None if out is None else r.run_dir}
+            if env in BOARDS:
+                first = play_vs_expert(agent, 100, agent_first=True, seed=1000 + seed)
+                second = play_vs_expert(agent, 100, agent_first=False, seed=2000 + seed)
+                met = first["losses"] == 0 and second["losses"] == 0 and rec["train_wall_s"] <= 1800
+                rec.update(first=first, second=second, target_met=bool(met) if env == "tictactoe" else None)
+            else:
+                rets = evaluate_returns(agent, 10, seed=10_000 + seed)
+                rec.update(eval_returns=rets, eval_mean=float(np.mean(rets)),
+                           target_met=bool(np.mean(rets) >= 475 and agent.env_steps <= 30_000))
+            records.append(rec)
+    return records
 
 
 def write(records: list[dict]) -> None:
@@ -101,9 +125,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--minutes", type=float, default=None, help="a wall-time safety stop per run (default: none)")
     p.add_argument("--env-steps", type=int, default=None, help="override the preset's env-step budget")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, default=None, help="keep run directories here")
+    p.add_argument("--out", type=Path, default=None,
+                   help="keep the sweep (run directories OUT/ENV/default/seed-N) here; an existing one is resumed")
+    p.add_argument("--workers", type=int, default=1,
+                   help="seeds trained at once (default 1, as the recorded wall times were: one seed at a time)")
+    p.add_argument("--executor", choices=["local", "ray", "auto"], default="local")
+    p.add_argument("--preset", default="default", help=argparse.SUPPRESS)  # smoke tests: debug
+    p.add_argument("--results", type=Path, default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
-    records = [run_one(a.env, s, a.minutes, a.out, a.threads, a.env_steps) for s in a.seeds]
+    if a.results is not None:
+        global RESULTS
+        RESULTS = a.results
+    records = train_seeds(a.env, a.seeds, a.minutes, a.out, a.threads, a.env_steps, preset=a.preset,
+                          workers=a.workers, executor=a.executor)
     write(records)
     print(json.dumps([{k: v for k, v in r.items() if k != "config"} for r in records]))
 
