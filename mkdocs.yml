@@ -27,6 +27,7 @@ nav:
       - TD-MPC2: recipes/tdmpc2.md
       - MuZero: recipes/muzero.md
       - PlaNet: recipes/planet.md
+  - Many runs: sweeps.md
   - Claims: claims.md
   - Benchmarks: benchmarks.md
   - API reference:
@@ -37,6 +38,7 @@ nav:
       - Recipes: api/algos.md
       - Environments: api/envs.md
       - Data: api/data.md
+      - Sweeps and reports: api/sweep.md
 
 validation:
   omitted_files: warn

@@ -293,3 +293,32 @@ def test_sweep_overhead_benchmark_runs_in_its_quick_mode(tmp_path):
     assert data["quick"] and data["runs"] == 2 and len(local["child_walls_s"]) == 2
     assert local["wall_s"] > 0 and local["ratio"] == pytest.approx(local["wall_s"] / data["alone"]["wall_s"], rel=1e-2)
     assert data["provenance"]["versions"]["torch"]
+
+
+def test_the_documented_sweep_file_is_a_valid_sweep():
+    import re
+
+    from recede.cli._sweep import recipe_options
+
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "sweeps.md").read_text()
+    (block,) = re.findall(r"^```toml\n(.*?)^```", page, re.MULTILINE | re.DOTALL)
+    options, switches, _ = recipe_options("pets")
+    spec, how = spec_from_mapping(tomllib.loads(block), options=options, switches=sorted(switches))
+    assert len(spec.runs()) == 6 and how == {"out": "sweeps/pets-lr", "workers": 2}
+    assert spec.runs()[0].args[:8] == ("train", "pets", "--env", "cartpole-balance", "--seed", "0", "--set",
+                                       "lr=0.001")
+    assert "--particles" in spec.runs()[0].args  # an option of recede train pets is passed as that option
+
+
+def test_muzero_benchmark_trains_its_seeds_as_a_sweep(tmp_path):
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "muzero.py"
+    proc = subprocess.run([sys.executable, str(script), "--env", "CartPole-v1", "--seeds", "0", "--env-steps", "40",
+                           "--preset", "debug", "--results", str(tmp_path), "--out", str(tmp_path / "sweep")],
+                          env=_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (run,) = json.loads((tmp_path / "muzero.json").read_text())["runs"]
+    assert run["env_steps"] == 40 and len(run["eval_returns"]) == 10 and run["provenance"]["commit"]
+    assert run["run_dir"] == str(tmp_path / "sweep" / "CartPole-v1/default/seed-0")
+    assert json.loads((Path(run["run_dir"]) / RECORD).read_text())["state"] == "done"

@@ -151,8 +151,9 @@ class Sweep:
             where it has one.
         executor: ``"auto"`` (Ray where installed, else the local pool), ``"ray"`` or ``"local"``.
         address: a Ray cluster (``"auto"``, ``"ray://HOST:PORT"``); ``None`` starts Ray on this machine.
-        cpus_per_run, gpus_per_run: each run's Ray resources (the local pool runs ``workers`` at once whatever
-            they are; a run's GPU is then the one its ``--device`` names).
+        cpus_per_run: each run's Ray CPUs (the local pool runs ``workers`` at once whatever it is).
+        gpus_per_run: each run's Ray GPUs (Ray sets the one a run may use; on the local pool a run's GPU is the one
+            its ``--device`` names).
 
     >>> sweep = Sweep(SweepSpec("pets", ["cartpole-balance"], [0, 1], flags=["--preset", "debug"]), "sweeps/x")
     >>> result = sweep.run()  # doctest: +SKIP
