@@ -226,18 +226,28 @@ def _children_of(path: Path) -> list[int]:
     return pids
 
 
+def _ray_or_skip() -> str:
+    pytest.importorskip("ray")
+    return "ray"
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc; the children die with the sweep")
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
-def test_kill_a_sweep_mid_way_and_resume_every_run_finishes_once(uninterrupted, tmp_path, sig):
+@pytest.mark.parametrize("executor, sig", [("local", signal.SIGTERM), ("local", signal.SIGKILL),
+                                           ("ray", signal.SIGTERM)],
+                         ids=["local-SIGTERM", "local-SIGKILL", "ray-SIGTERM"])
+def test_kill_a_sweep_mid_way_and_resume_every_run_finishes_once(uninterrupted, tmp_path, executor, sig):
+    """Killed right after the second run's first checkpoint (run 1 finished, run 2 half-way, run 3 not started),
+    then resumed (on the local pool: the executors are interchangeable)."""
+    if executor == "ray":
+        _ray_or_skip()
     out = tmp_path / "killed"
-    args = ["sweep", "pets", "--env", "cartpole-balance", "--seeds", "0-2", *KILL_FLAGS, "--executor", "local",
+    args = ["sweep", "pets", "--env", "cartpole-balance", "--seeds", "0-2", *KILL_FLAGS, "--executor", executor,
             "--workers", "1", "--out", str(out)]
     sweep = subprocess.Popen([sys.executable, "-m", "recede", *args], env=_env(), stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE)
     first, second = out / "cartpole-balance/default/seed-0", out / "cartpole-balance/default/seed-1"
     deadline = time.monotonic() + 240
     try:
-        # kill right after the second run's first checkpoint: run 1 finished, run 2 half-way, run 3 not started
         while not ((first / RECORD).is_file() and (second / "checkpoints/latest/state.json").is_file()):
             assert sweep.poll() is None, sweep.stderr.read().decode()[-3000:]
             assert time.monotonic() < deadline, "the sweep did not get half-way in time"
@@ -322,3 +332,22 @@ def test_muzero_benchmark_trains_its_seeds_as_a_sweep(tmp_path):
     assert run["env_steps"] == 40 and len(run["eval_returns"]) == 10 and run["provenance"]["commit"]
     assert run["run_dir"] == str(tmp_path / "sweep" / "CartPole-v1/default/seed-0")
     assert json.loads((Path(run["run_dir"]) / RECORD).read_text())["state"] == "done"
+
+
+def test_the_live_view_shows_every_run_on_a_terminal():
+    from rich.console import Console
+
+    from recede.cli._sweep import _View
+    from recede.sweep import RunStatus
+
+    statuses = [RunStatus("e/default/seed-0", "done", 1, 18.0, 52, 3.1),
+                RunStatus("e/default/seed-1", "running", 2, 14.0, 34, 1.0),
+                RunStatus("e/default/seed-2", "failed", 2, None, None, 0.5, "Error: boom"),
+                RunStatus("e/default/seed-3", "pending", 0, None, None, None)]
+    console = Console(record=True, width=120)
+    console.print(_View(["x"])._table(statuses))
+    text = console.export_text()
+    assert "1 done, 1 running, 1 failed, 1 pending" in text
+    for s in statuses:
+        assert s.name in text and s.state in text
+    assert "18.0" in text and "52" in text and "Error: boom" in text

@@ -140,8 +140,9 @@ def _validate(spec: Any, valid: set[str]) -> None:
                 raise click.UsageError(f"--env: unknown environment {env!r}; valid: {', '.join(names())}")
 
 
-class _Terminated(BaseException):
-    """SIGTERM to the sweep: stop every run, keep every finished record."""
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM to the sweep: stop every run, keep every finished record (a KeyboardInterrupt, as SIGINT's: Ray's
+    waits let that one through as it is)."""
 
     def __init__(self, signum: int) -> None:
         super().__init__(signum)
@@ -330,8 +331,10 @@ def _run(job: Any, *, resume: bool) -> Any:
     """Run the sweep under the live view; SIGINT and SIGTERM stop every run and keep every finished record."""
     main = threading.current_thread() is threading.main_thread()
     old = None
+    received: list[int] = []
     if main:
         def on_term(signum: int, frame: Any) -> None:
+            received.append(signum)
             raise _Terminated(signum)
 
         old = signal.signal(signal.SIGTERM, on_term)
@@ -343,7 +346,7 @@ def _run(job: Any, *, resume: bool) -> Any:
     except ImportError as e:
         raise click.ClickException(str(e)) from None
     except (KeyboardInterrupt, _Terminated) as e:
-        signum = getattr(e, "signum", signal.SIGINT)
+        signum = received[-1] if received else getattr(e, "signum", signal.SIGINT)  # (Ray re-raises its own)
         click.echo(f"sweep interrupted: finished runs keep their records; continue with "
                    f"recede sweep --resume --out {job.path}", err=True)
         raise SystemExit(128 + int(signum)) from None

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import logging
+import signal
+import threading
 from typing import Any
 
 from recede.sweep._run import StopSignal, run_one
@@ -90,10 +92,19 @@ class RayExecutor:
         self._started = not ray.is_initialized()
         if self._started:
             common = dict(logging_level=logging.WARNING, log_to_driver=False)
-            if address is None:
-                ray.init(num_cpus=max(workers * cpus_per_run, cpus_per_run), include_dashboard=False, **common)
-            else:
-                ray.init(address=address, **common)
+            # ray.init installs its own SIGTERM handler (it aborts the driver): keep the caller's, which stops
+            # the sweep's runs and keeps their records
+            main = threading.current_thread() is threading.main_thread()
+            handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)} if main else {}
+            try:
+                if address is None:
+                    ray.init(num_cpus=max(workers * cpus_per_run, cpus_per_run), include_dashboard=False, **common)
+                else:
+                    ray.init(address=address, **common)
+            finally:
+                for s, h in handlers.items():
+                    if h is not None:
+                        signal.signal(s, h)
         from ray import cloudpickle
 
         from recede.sweep import _run
