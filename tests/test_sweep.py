@@ -201,7 +201,7 @@ def test_ray_sweep_of_4_debug_runs_on_2_workers(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ kill + resume
-KILL_FLAGS = ["--preset", "debug", "--episodes", "3", "--no-tensorboard"]
+KILL_FLAGS = ["--preset", "debug", "--episodes", "2", "--no-tensorboard"]  # a checkpoint after each
 
 
 @pytest.fixture(scope="module")

@@ -245,7 +245,8 @@ def sweep(ctx: click.Context, recipe: str | None, envs: str | None, seeds: str |
           file_: str | None, out: str | None, resume: bool, workers: int | None, retries: int | None,
           executor: str | None, address: str | None, cpus_per_run: float | None, gpus_per_run: float | None) -> None:
     """Run RECIPE (pets, tdmpc2, planet, muzero) on every --env x --set combination x --seeds, each run exactly
-    `recede train RECIPE [FLAGS] --env ENV --seed N --out OUT/ENV/SETTINGS/seed-N --threads 1`.
+    `recede train RECIPE --env ENV --seed N [SETTINGS] --threads 1 [FLAGS] --out OUT/ENV/SETTINGS/seed-N` as a
+    process of its own (a --threads among the FLAGS wins).
 
     Any other flag is a flag of `recede train RECIPE` for every run (--preset debug, --episodes 2, ...) and means
     what it means there. Each run's output goes to OUT/ENV/SETTINGS/seed-N.log and its record to
