@@ -15,7 +15,7 @@ from the call to its return (Ray's start-up and shut-down included). Reported pe
   the machine as busy as it was); ``startup_s``: the executor's start-up (Ray's ``init``) on its own.
 
 The ratio is only meaningful when one run is much longer than Ray's start-up (a few seconds): ``--episodes`` sets
-it (default 20: about 30 s a run on one quiet core). Time it on a quiet machine: on a busy one every figure grows.
+it (default 50: about 20 s a run on one quiet core); one run alone is timed twice and the faster kept. Time it on a quiet machine: on a busy one every figure grows.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--executors", default="ray,local", help="comma-separated: ray, local")
     p.add_argument("--runs", type=int, default=4)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--episodes", type=int, default=20, help="episodes per run (sets one run's length)")
+    p.add_argument("--episodes", type=int, default=50, help="episodes per run (sets one run's length)")
     p.add_argument("--quick", action="store_true", help="smoke mode: 2 runs of 2 episodes")
     p.add_argument("--results", type=Path, default=RESULTS, help="where sweep_overhead[_quick].json goes")
     a = p.parse_args(argv)
@@ -87,7 +87,10 @@ def main(argv: list[str] | None = None) -> dict:
         if e not in ("ray", "local"):
             p.error(f"--executors: {e!r} is not ray or local")
     with tempfile.TemporaryDirectory(prefix="sweep_overhead_") as tmp:
-        alone = one_run(a.episodes, Path(tmp) / "alone")
+        # the faster of two: the first launch also pays for a cold file cache (10.1 s against 8.2-8.6 s for the
+        # sweep's own children when it was timed once), which would flatter every ratio
+        alone = min((one_run(a.episodes, Path(tmp) / f"alone{i}") for i in range(1 if a.quick else 2)),
+                    key=lambda r: r["wall_s"])
         print(f"one run alone: {alone['wall_s']} s (training {alone['train_wall_s']} s)", flush=True)
         ideal = math.ceil(a.runs / a.workers) * alone["wall_s"]
         out = {"command": "python benchmarks/sweep_overhead.py " + " ".join(argv if argv is not None else sys.argv[1:]),
