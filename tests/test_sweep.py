@@ -69,6 +69,9 @@ def test_the_grid_is_envs_x_settings_x_seeds_each_a_recede_train_command():
     assert [r.seed for r in runs[:2]] == [0, 1] and runs[-1].env == "Pendulum-v1"
     assert SweepSpec("pets", "x", 3).runs()[0].name == "x/default/seed-3"
     assert SweepSpec("tdmpc2", "dmc:cartpole-swingup", [0]).runs()[0].name == "dmc_cartpole-swingup/default/seed-0"
+    multi = SweepSpec("tdmpc2", ["dmc:cartpole-balance+dmc:reacher-easy", "dmc:cartpole-balance"], [0]).runs()
+    assert multi[0].args[:4] == ("train", "tdmpc2", "--env", "dmc:cartpole-balance,dmc:reacher-easy")
+    assert "+" in multi[0].name and multi[1].args[3] == "dmc:cartpole-balance"
     assert split_values("[64,64],[128,128]") == ["[64,64]", "[128,128]"] and split_values("1e-3,3e-4") == ["1e-3",
                                                                                                         "3e-4"]
     with pytest.raises(ValueError, match="same run directory"):

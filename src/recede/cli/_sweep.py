@@ -135,7 +135,7 @@ def _validate(spec: Any, valid: set[str]) -> None:
     if recipe in ("tdmpc2", "planet"):  # their --env is free text, checked when a run starts
         from recede.envs import names
 
-        for env in spec.envs:
+        for env in (e for joined in spec.envs for e in joined.split("+")):
             if env not in names():
                 raise click.UsageError(f"--env: unknown environment {env!r}; valid: {', '.join(names())}")
 
@@ -214,7 +214,7 @@ class _View:
 
 @click.command("sweep", context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
 @click.argument("recipe", required=False, type=click.Choice(RECIPES), metavar="[RECIPE] [RECIPE FLAGS]...")
-@click.option("--env", "envs", default=None, metavar="ENV[,ENV...]", help="The tasks, comma-separated.")
+@click.option("--env", "envs", default=None, metavar="ENV[,ENV...]", help="The tasks, comma-separated; A+B is one multi-task run (recede train tdmpc2 --env A,B).")
 @click.option("--seeds", default=None, metavar="0,1,2", help="The seeds: ints and ranges (0-4), comma-separated.")
 @click.option("--set", "set_", multiple=True, metavar="NAME=V1[,V2...]",
               help="A setting and its values, repeatable; several values are a grid axis, and the sweep runs every "

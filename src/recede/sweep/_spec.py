@@ -105,7 +105,8 @@ class SweepSpec:
 
     Args:
         recipe: the ``recede train`` subcommand (``pets``, ``tdmpc2``, ``planet``, ``muzero``).
-        envs: ``--env`` of the runs, one or more.
+        envs: ``--env`` of the runs, one or more; ``"A+B"`` is one multi-task run (TD-MPC2's ``--env A,B``), since
+            the comma separates the sweep's envs.
         seeds: ``--seed`` of the runs, one or more ints.
         settings: ``{name: values}``; a list of values is a grid axis, a single value is the same for every run.
             A name that is one of ``options`` becomes that option of the recipe (``horizon`` -> ``--horizon 10``),
@@ -170,7 +171,7 @@ class SweepSpec:
             for values in itertools.product(*(v for _, v in self.settings)):
                 pairs = tuple(zip(names, values, strict=True))
                 label = ",".join(f"{n}={v}" for n, v in pairs) or "default"
-                args = ["train", self.recipe, "--env", env]
+                args = ["train", self.recipe, "--env", env.replace("+", ",")]  # A+B: one multi-task run
                 for n, v in pairs:
                     if n in switches:
                         if v.lower() not in ("true", "false"):
