@@ -15,7 +15,8 @@ from the call to its return (Ray's start-up and shut-down included). Reported pe
   the machine as busy as it was); ``startup_s``: the executor's start-up (Ray's ``init``) on its own.
 
 The ratio is only meaningful when one run is much longer than Ray's start-up (a few seconds): ``--episodes`` sets
-it (default 50: about 20 s a run on one quiet core); one run alone is timed twice and the faster kept. Time it on a quiet machine: on a busy one every figure grows.
+it (default 50: about 20 s a run on one quiet core); one run alone is timed twice and the faster kept. Time it on
+a quiet machine: on a busy one every figure grows.
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
 - :class:`OnlineAgent` (PETS, PlaNet, TD-MPC2): a recipe that collects whole episodes into a replay buffer and
   keeps its run in a :class:`~recede.algos.RunDir`: metric rows, checkpoints, ``save`` / ``load``, resuming.
 - :class:`StepBudgetAgent` (PlaNet, TD-MPC2): one that trains until a budget of environment steps. It owns
-  the loop around the recipe's episode (:meth:`StepBudgetAgent._episode`), the final evaluation, the seeding
-  and stepping of an episode, and the checkpoint's layout (model, optimisers, generator, counters).
+  the loop around the recipe's episode (:meth:`StepBudgetAgent._episode`), the periodic evaluations
+  (``eval_every``), the final evaluation, the checkpoint history (``keep_every``), the seeding and stepping of an
+  episode, and the checkpoint's layout (model, optimisers, generator, counters).
 """
 
 from __future__ import annotations
@@ -99,9 +100,10 @@ class OnlineAgent(Agent):
     def _load_tensors(self, tensors: dict[str, torch.Tensor], state: dict[str, Any], with_optim: bool) -> None:
         """Load what :meth:`_tensors_and_state` wrote."""
 
-    def _checkpoint(self) -> None:
+    def _checkpoint(self, keep: str | None = None) -> None:
+        """Write the run's ``checkpoints/latest`` (``keep``: also as ``checkpoints/<keep>``, in the history)."""
         assert self.run is not None
-        self.run.save_checkpoint(*self._tensors_and_state(with_optim=True))
+        self.run.save_checkpoint(*self._tensors_and_state(with_optim=True), keep=keep)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the agent (weights as safetensors, settings as JSON) to folder ``path``."""
@@ -137,9 +139,26 @@ class StepBudgetAgent(OnlineAgent):
 
     Subclasses also set ``env``, ``device``, ``action_repeat`` and ``episode_limit`` (:func:`env_limits`),
     ``model`` / ``model_config``, ``updates``, ``_gen`` (the updates' generator) and ``_final_eval_at = -1``, and
-    implement :meth:`_episode` and :meth:`_optimizers`; their config has ``steps``, ``seed``, ``checkpoint_every``
-    and ``final_eval_episodes``.
+    implement :meth:`_episode` and :meth:`_optimizers`; their config has ``steps``, ``seed``, ``checkpoint_every``,
+    ``eval_every``, ``eval_episodes``, ``keep_every`` and ``final_eval_episodes``.
+
+    **Periodic evaluations** (``eval_every`` > 0): at the end of the episode during which the env steps reach the
+    next multiple of ``eval_every``, ``eval_episodes`` noise-free episodes on fresh envs (reset seeds
+    :attr:`periodic_eval_seed` ``+ i``), logged as a ``kind="eval"`` row without ``final`` (the final evaluation's
+    row has ``final=True``), before that episode's checkpoint, which counts it: a resumed run repeats none. When
+    the episode's env steps are a multiple of ``eval_every`` (e.g. dm_control's 1000-step episodes and
+    ``eval_every=10_000``) the evaluation sees the agent exactly at that multiple. One episode crossing several
+    multiples gives one evaluation. At the end of training the final evaluation takes the place of a periodic one.
+
+    **Checkpoint history** (``keep_every`` > 0): at the end of the episode during which the env steps reach the
+    next multiple of ``keep_every``, the checkpoint is also kept as ``checkpoints/at<env_steps>/``
+    (``load_agent(run_dir, checkpoint="at10000")``).
     """
+
+    #: reset seeds of the periodic evaluations' episodes (``+ i``), apart from the final evaluation's 1_000_000
+    periodic_eval_seed: ClassVar[int] = 2_000_000
+    _evals_done = 0  # periodic evaluations done: env steps // eval_every when the last one ran
+    _keeps_done = 0  # likewise for the checkpoints kept (keep_every)
 
     @property
     def agent_steps(self) -> int:
@@ -155,10 +174,44 @@ class StepBudgetAgent(OnlineAgent):
         """Collect (and train during or before) one episode, cut at ``steps`` env steps; its metrics row."""
 
     def _after_episode(self, row: dict[str, Any], callback: Callback | None) -> None:
-        """What follows an episode's row before the checkpoint (e.g. a periodic evaluation)."""
+        """What follows an episode's row before the checkpoint: the periodic evaluation when one is due."""
+        c = self.config
+        if self._periodic_eval_due():
+            self._evals_done = self.env_steps // c.eval_every
+            if not (self.env_steps >= c.steps and c.final_eval_episodes and self._final_replaces_periodic):
+                self._periodic_evaluation(row, callback)
+
+    #: at the end of training the final evaluation takes the place of a periodic one that falls there
+    _final_replaces_periodic: ClassVar[bool] = True
+
+    def _periodic_eval_due(self) -> bool:
+        """Whether the episode just collected reached the next multiple of ``eval_every`` env steps."""
+        every = self.config.eval_every
+        return bool(every) and self.env_steps // every > self._evals_done
+
+    def _periodic_evaluation(self, row: dict[str, Any], callback: Callback | None) -> None:
+        """``eval_episodes`` noise-free episodes (seeds :attr:`periodic_eval_seed` ``+ i``) after episode ``row``,
+        logged as an eval row; an agent of several tasks evaluates each, one row per task with its name in
+        ``task``."""
+        n = self.config.eval_episodes
+        for name in self.tasks:
+            rets = self.for_task(name).evaluate(n, seed=self.periodic_eval_seed).returns
+            erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(rets)), length=0,
+                        env_steps=self.env_steps, agent_steps=self.agent_steps)
+            if len(self.tasks) > 1:
+                erow["task"] = name
+            self._log(erow)
+            if callback is not None:
+                callback({"event": "eval", **erow})
+
+    def _keep_due(self) -> bool:
+        """Whether the episode just collected reached the next multiple of ``keep_every`` env steps."""
+        every = self.config.keep_every
+        return bool(every) and self.env_steps // every > self._keeps_done
 
     def _learn(self, steps: int | None, callback: Callback | None) -> list[dict[str, Any]]:
-        """``learn``'s loop: episodes until ``steps`` env steps, checkpoints, then the final evaluation."""
+        """``learn``'s loop: episodes until ``steps`` env steps (each followed by a periodic evaluation when one is
+        due), checkpoints (kept in the history when one is due), then the final evaluation."""
         steps = self.config.steps if steps is None else int(steps)
         while self.env_steps < steps:
             row = self._episode(steps, callback)
@@ -166,9 +219,12 @@ class StepBudgetAgent(OnlineAgent):
             if callback is not None:
                 callback({"event": "episode", **row})
             self._after_episode(row, callback)
+            keep = self.run is not None and self._keep_due()
+            if keep:
+                self._keeps_done = self.env_steps // self.config.keep_every
             if self.run is not None and (self.episodes_done % self.config.checkpoint_every == 0
-                                         or self.env_steps >= steps):
-                self._checkpoint()
+                                         or self.env_steps >= steps or keep):
+                self._checkpoint(keep=f"at{self.env_steps}" if keep else None)
                 self._plot([r for r in self.run.rows if r.get("kind") != "eval"])
         c = self.config
         if self.env_steps >= c.steps and c.final_eval_episodes and self._final_eval_at != self.env_steps:
@@ -244,12 +300,14 @@ class StepBudgetAgent(OnlineAgent):
 
     def _resume_state(self) -> dict[str, Any]:
         """Recipe state that only a run's checkpoint keeps (what a resume needs)."""
-        return {"final_eval_at": self._final_eval_at}
+        return {"evals_done": self._evals_done, "final_eval_at": self._final_eval_at, "keeps_done": self._keeps_done}
 
     def _restore_state(self, state: dict[str, Any], resuming: bool) -> None:
         """Read back :meth:`_saved_state` (and, ``resuming``, :meth:`_resume_state`) from ``state``."""
         if resuming:
             self._final_eval_at = int(state.get("final_eval_at", -1))
+            self._evals_done = int(state.get("evals_done", 0))
+            self._keeps_done = int(state.get("keeps_done", 0))
 
     def _tensors_and_state(self, with_optim: bool) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}

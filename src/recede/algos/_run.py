@@ -7,6 +7,7 @@ Layout::
       metrics.csv          one row per episode (rewritten atomically)
       tb/                  TensorBoard event files (optional)
       checkpoints/latest/  weights.safetensors + state.json (recipe state, counters, metric rows)
+      checkpoints/atN/     the same at N env steps, where the run keeps a history (``keep_every``)
       replay/              episode_000000.npz ..., pending.npz while an episode is being collected
       plots/               learning_curve.png, ...
 
@@ -29,7 +30,7 @@ from recede._io import atomic_write_json, atomic_write_text, load_checkpoint, re
 from recede.algos._config import RecipeConfig, ResumeError, resume_config
 
 __all__ = ["RunDir", "register_recipe", "load_agent", "recipe_names", "open_run", "saved_config",
-           "optimizer_tensors", "restore_optimizer"]
+           "optimizer_tensors", "restore_optimizer", "checkpoint_names", "checkpoint_path"]
 
 CONFIG = "config.json"
 METRICS = "metrics.csv"
@@ -134,16 +135,47 @@ class RunDir:
             self._tb = None
 
     # ------------------------------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, tensors: dict[str, Any], state: dict[str, Any]) -> Path:
-        """Write ``checkpoints/latest`` (the metric rows go along, so a resume restores them)."""
-        return save_checkpoint(self.checkpoint_dir, tensors, {**state, "metrics_rows": self.rows})
+    def save_checkpoint(self, tensors: dict[str, Any], state: dict[str, Any], *, keep: str | None = None) -> Path:
+        """Write ``checkpoints/latest`` (the metric rows go along, so a resume restores them).
+
+        ``keep``: also write it as ``checkpoints/<keep>/`` (e.g. ``at10000``), first: a kill between the two leaves
+        the previous ``latest``, from which a resumed run collects the episode and keeps its checkpoint again.
+        """
+        state = {**state, "metrics_rows": self.rows}
+        if keep is not None:
+            save_checkpoint(checkpoint_path(self.path, keep), tensors, state)
+        return save_checkpoint(self.checkpoint_dir, tensors, state)
 
     def has_checkpoint(self) -> bool:
         return (self.checkpoint_dir / "state.json").is_file()
 
+    def checkpoints(self) -> list[str]:
+        """The names of the run's checkpoints (``latest``, then the kept ``atN`` by ``N``)."""
+        return checkpoint_names(self.path)
+
     def load_checkpoint(self) -> tuple[dict[str, Any], dict[str, Any]]:
         tensors, state = load_checkpoint(self.checkpoint_dir)
         return tensors, state
+
+
+# ---------------------------------------------------------------------------------------- checkpoints
+def checkpoint_names(run_dir: str | os.PathLike) -> list[str]:
+    """The checkpoints of run directory ``run_dir``: ``latest`` (where written), then the history ``atN`` by
+    ``N`` (``keep_every``)."""
+    folder = Path(run_dir) / "checkpoints"
+    if not folder.is_dir():
+        return []
+    names = [p.name for p in folder.iterdir() if (p / "state.json").is_file() and not p.name.startswith(".")]
+    kept = sorted((n for n in names if n.startswith("at") and n[2:].isdigit()), key=lambda n: int(n[2:]))
+    return (["latest"] if "latest" in names else []) + kept + sorted(set(names) - {"latest", *kept})
+
+
+def checkpoint_path(run_dir: str | os.PathLike, name: str) -> Path:
+    """``run_dir/checkpoints/<name>`` (``name`` one folder name: ``latest``, ``at10000``, ...)."""
+    if not name or name in (".", "..") or "/" in name or "\\" in name or name.startswith("."):
+        raise ValueError(f"checkpoint must be the name of one of a run's checkpoints (latest, at10000, ...), "
+                         f"got {name!r}")
+    return Path(run_dir) / "checkpoints" / name
 
 
 # ---------------------------------------------------------------------------------------- opening a run
@@ -219,8 +251,12 @@ def recipe_names() -> tuple[str, ...]:
     return tuple(sorted(_RECIPES))
 
 
-def load_agent(run_dir: str | os.PathLike, **kwargs: Any) -> Any:
-    """Rebuild the trained agent of a run directory (the recipe named in its ``config.json``)."""
+def load_agent(run_dir: str | os.PathLike, *, checkpoint: str | None = None, **kwargs: Any) -> Any:
+    """Rebuild the trained agent of a run directory (the recipe named in its ``config.json``).
+
+    ``checkpoint``: one of the run's checkpoints by name (``"latest"``, the default; ``"at10000"``: the one kept
+    at 10 000 env steps, see ``keep_every``); the agent then holds no replay data.
+    """
     path = Path(run_dir)
     if not (path / CONFIG).is_file():
         raise FileNotFoundError(f"{path} holds no {CONFIG}; it is not a recede run directory")
@@ -228,4 +264,10 @@ def load_agent(run_dir: str | os.PathLike, **kwargs: Any) -> Any:
     if algo not in _RECIPES:
         known = ", ".join(recipe_names())
         raise ValueError(f"run {path} was made by recipe {algo!r}, which is not known; known: {known}")
-    return _RECIPES[algo](path, **kwargs)
+    if checkpoint is None:
+        return _RECIPES[algo](path, **kwargs)
+    where = checkpoint_path(path, checkpoint)
+    if not (where / "state.json").is_file():
+        have = ", ".join(checkpoint_names(path)) or "none"
+        raise FileNotFoundError(f"run {path} has no checkpoint {checkpoint!r}; its checkpoints: {have}")
+    return _RECIPES[algo](where, **kwargs)

@@ -214,7 +214,8 @@ class _View:
 
 @click.command("sweep", context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
 @click.argument("recipe", required=False, type=click.Choice(RECIPES), metavar="[RECIPE] [RECIPE FLAGS]...")
-@click.option("--env", "envs", default=None, metavar="ENV[,ENV...]", help="The tasks, comma-separated; A+B is one multi-task run (recede train tdmpc2 --env A,B).")
+@click.option("--env", "envs", default=None, metavar="ENV[,ENV...]",
+              help="The tasks, comma-separated; A+B is one multi-task run (recede train tdmpc2 --env A,B).")
 @click.option("--seeds", default=None, metavar="0,1,2", help="The seeds: ints and ranges (0-4), comma-separated.")
 @click.option("--set", "set_", multiple=True, metavar="NAME=V1[,V2...]",
               help="A setting and its values, repeatable; several values are a grid axis, and the sweep runs every "

@@ -25,20 +25,23 @@ from recede.cli._common import (
 __all__ = ["planet", "run_planet"]
 
 _FLAGS = {k: "--" + k.replace("_", "-") for k in ("steps", "seed", "size", "seed_episodes", "samples", "horizon",
-                                                   "action_repeat", "precision", "env")}
+                                                   "action_repeat", "precision", "eval_every", "eval_episodes",
+                                                   "env")}
 
 
 def run_planet(*, env: str | None, steps: int | None, out: str | None, resume: bool, seed: int | None,
                preset: str | None, size: str | None = None, device: str = "cpu", threads: int | None = 1,
                seed_episodes: int | None = None, samples: int | None = None, horizon: int | None = None,
-               action_repeat: int | None = None, precision: str | None = None, settings: tuple[str, ...] = (),
+               action_repeat: int | None = None, precision: str | None = None, eval_every: int | None = None,
+               eval_episodes: int | None = None, settings: tuple[str, ...] = (),
                tensorboard: bool = True) -> dict[str, Any]:
     from recede.algos import PlaNet, planet_preset
 
     set_threads(threads)
     check_env_device(env, device)
     given = recipe_changes(dict(steps=steps, seed=seed, size=size, seed_episodes=seed_episodes, samples=samples,
-                                horizon=horizon, action_repeat=action_repeat, precision=precision), settings,
+                                horizon=horizon, action_repeat=action_repeat, precision=precision,
+                                eval_every=eval_every, eval_episodes=eval_episodes), settings,
                            flags=_FLAGS)
     env, out = run_target("planet", env, out, resume=resume, default_env="dmc:cartpole-swingup")
     agent = open_agent(PlaNet, planet_preset, env=env, preset=preset, default_preset="small", out=out,
@@ -68,8 +71,8 @@ def _progress_view() -> Any:
             bar.console.print(f"episode {e['episode'] + 1} ({e['kind']}): return {e['ret']:.1f}, "
                               f"{e['env_steps']} env steps, {e['episode_s']:.1f} s")
         elif e["event"] == "eval":
-            bar.console.print(f"final evaluation ({e['eval_episodes']} episodes) at {e['env_steps']} env steps: "
-                              f"return {e['ret']:.1f}")
+            what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
+            bar.console.print(f"{what} at {e['env_steps']} env steps: return {e['ret']:.1f}")
 
     return show
 
@@ -92,14 +95,19 @@ def _progress_view() -> Any:
               help="Physics steps per agent step (default: the task's; PlaNet's per dm_control domain).")
 @click.option("--precision", type=click.Choice(["float32", "bfloat16"]), default=None,
               help="Arithmetic of the planning rollouts (default float32; training stays float32).")
+@click.option("--eval-every", type=click.IntRange(min=0), default=None,
+              help="Evaluate noise-free every N env steps (0: never, the default).")
+@click.option("--eval-episodes", type=click.IntRange(min=1), default=None,
+              help="Episodes per evaluation of --eval-every (default 5).")
 @set_option
 @click.option("--no-tensorboard", is_flag=True)
 def planet(env_name: str | None, steps: int | None, out: str | None, resume: bool, seed: int | None,
            preset: str | None, size: str | None, device: str, threads: int, seed_episodes: int | None,
            samples: int | None, horizon: int | None, action_repeat: int | None, precision: str | None,
-           set_: tuple[str, ...], no_tensorboard: bool) -> None:
+           eval_every: int | None, eval_episodes: int | None, set_: tuple[str, ...], no_tensorboard: bool) -> None:
     """PlaNet: a recurrent state-space model learned from pixels, planned with CEM in its latent space."""
     require_out(resume, out)
     run_planet(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                threads=threads, seed_episodes=seed_episodes, samples=samples, horizon=horizon,
-               action_repeat=action_repeat, precision=precision, settings=set_, tensorboard=not no_tensorboard)
+               action_repeat=action_repeat, precision=precision, eval_every=eval_every, eval_episodes=eval_episodes,
+               settings=set_, tensorboard=not no_tensorboard)

@@ -8,9 +8,9 @@ The recipe composes the pieces below it and adds no search or return code::
 The data loop (:meth:`PlaNet.learn`): ``seed_episodes`` episodes of uniform random actions, then repeat
 ``updates_per_episode`` updates of :meth:`~recede.models.RSSM.loss` on ``batch_size x chunk_length`` chunks,
 then one episode with the MPC action plus Gaussian exploration noise (the noisy action is what the posterior
-is updated with). ``steps`` and ``env_steps`` count environment steps, agent steps times the env's action
-repeat. Each control step reads one frame into the posterior and plans with the prior and the reward head
-alone: no frame is decoded while acting.
+is updated with), with a noise-free evaluation every ``eval_every`` env steps. ``steps`` and ``env_steps`` count
+environment steps, agent steps times the env's action repeat. Each control step reads one frame into the
+posterior and plans with the prior and the reward head alone: no frame is decoded while acting.
 """
 
 from __future__ import annotations
@@ -145,7 +145,8 @@ class PlaNet(StepBudgetAgent):
         """Train until ``steps`` environment steps in total (default: the config's ``steps``).
 
         ``callback(event)`` receives ``{"event": "step" | "updates" | "episode" | "eval", ...}`` dicts. Returns the
-        metric rows so far (one per episode; the final evaluation as a ``kind="eval"`` row).
+        metric rows so far (one per episode; the evaluations every ``eval_every`` env steps and the final one as
+        ``kind="eval"`` rows, the final one with ``final=True``).
         """
         return self._learn(steps, callback)
 

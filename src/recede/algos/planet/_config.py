@@ -45,8 +45,17 @@ class PlaNetConfig(RecipeConfig):
             range's half-width (PlaNet: 0.3 on ``[-1, 1]``), then clipped to the bounds.
         precision: ``"float32"`` or ``"bfloat16"``, the arithmetic of the planning rollouts (training: float32).
         image_every: add the reconstruction / open-loop picture to TensorBoard every this many episodes (0: never).
+        eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never): a
+            ``kind="eval"`` row without ``final`` at the end of the episode that reaches the next multiple, before
+            its checkpoint (see :class:`~recede.algos._online.StepBudgetAgent`); its episodes reset from seeds
+            2 000 000 + i, apart from the final evaluation's 1 000 000 + i. At the end of training the final
+            evaluation takes its place. ``benchmarks/planet.py`` runs 10 000 with 5 episodes.
+        eval_episodes: episodes per periodic evaluation.
         final_eval_episodes: noise-free episodes of the evaluation that ends training (0: none).
         checkpoint_every: write ``checkpoints/latest`` every this many episodes (and at the end).
+        keep_every: also keep the checkpoint at the end of the episode that reaches the next multiple of this many
+            env steps, as ``checkpoints/at<env_steps>/`` (``load_agent(run, checkpoint="at10000")``; 0: only
+            ``latest``).
     """
 
     env: str
@@ -75,11 +84,15 @@ class PlaNetConfig(RecipeConfig):
     explore_std: float = 0.3
     precision: str = "float32"
     image_every: int = 10
+    eval_every: int = 0
+    eval_episodes: int = 5
     final_eval_episodes: int = 10
     checkpoint_every: int = 1
+    keep_every: int = 0
 
     RECIPE: ClassVar[str] = "PlaNet"
-    RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "final_eval_episodes", "checkpoint_every", "image_every")
+    RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
+                                            "checkpoint_every", "keep_every", "image_every")
 
     @property
     def image_size(self) -> int:
@@ -89,8 +102,9 @@ class PlaNetConfig(RecipeConfig):
         if self.size not in RSSM_SIZES:
             raise ValueError(f"size must be one of {', '.join(RSSM_SIZES)}, got {self.size!r}")
         self.check_positive_ints(self, "steps", "seed_episodes", "updates_per_episode", "batch_size",
-                                 "chunk_length", "horizon", "samples", "iterations", "elites", "checkpoint_every")
-        for name in ("final_eval_episodes", "image_every", "overshooting"):
+                                 "chunk_length", "horizon", "samples", "iterations", "elites", "checkpoint_every",
+                                 "eval_episodes")
+        for name in ("final_eval_episodes", "image_every", "overshooting", "eval_every", "keep_every"):
             v = getattr(self, name)
             if v < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {v!r}")

@@ -352,20 +352,15 @@ class TDMPC2(StepBudgetAgent):
         """
         return self._learn(steps, callback)
 
-    def _after_episode(self, row: dict[str, Any], callback: Callback | None) -> None:
-        """The evaluation every ``eval_every`` env steps (once updates have begun), logged as an eval row."""
-        c = self.config
-        if c.eval_every and (self.env_steps // c.eval_every) > getattr(self, "_evals_done", 0) and self.updates > 0:
-            self._evals_done = self.env_steps // c.eval_every
-            for i, name in enumerate(self.tasks):  # a multi-task run: one row per task, with its name
-                ev = self.evaluate_returns(c.eval_episodes, task=i if len(self.tasks) > 1 else None)
-                erow = dict(episode=row["episode"], kind="eval", ret=float(np.mean(ev)), length=0,
-                            env_steps=self.env_steps, agent_steps=self.agent_steps)
-                if len(self.tasks) > 1:
-                    erow["task"] = name
-                self._log(erow)
-                if callback is not None:
-                    callback({"event": "eval", **erow})
+    #: the periodic evaluations reset their episodes from the final evaluation's seeds (as this recipe always has)
+    periodic_eval_seed = 1_000_000
+    #: a periodic evaluation that falls at the end of training runs beside the final one (as it always has)
+    _final_replaces_periodic = False
+
+    def _periodic_eval_due(self) -> bool:
+        """:meth:`StepBudgetAgent._periodic_eval_due`, once updates have begun (an evaluation due before then runs at
+        the end of the first episode with updates)."""
+        return self.updates > 0 and super()._periodic_eval_due()
 
     def _episode(self, steps: int, callback: Callback | None) -> dict[str, Any]:
         """One episode, seed actions until ``seed_steps`` agent steps, updating as it goes; its metrics row."""
@@ -442,15 +437,10 @@ class TDMPC2(StepBudgetAgent):
             out.update(tasks=list(self.tasks), discounts=list(self.discounts))
         return out
 
-    def _resume_state(self) -> dict[str, Any]:
-        return {"evals_done": getattr(self, "_evals_done", 0), **super()._resume_state()}
-
     def _restore_state(self, state: dict[str, Any], resuming: bool) -> None:
         super()._restore_state(state, resuming)
         self._env_steps_at_load = int(state.get("env_steps", 0))
         self.scale.value.fill_(float(state.get("q_scale", 1.0)))
-        if resuming:
-            self._evals_done = int(state.get("evals_done", 0))
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, env: Any = None, device: torch.device | str = "cpu") -> TDMPC2:

@@ -72,8 +72,14 @@ class TDMPC2Config(RecipeConfig):
             (TD-MPC2, also when evaluating). The mean is the default, with which the ``small`` preset's results
             were measured; neither was clearly better (benchmarks/README §6).
         explore: add ``std``-scaled Gaussian noise to executed actions while training.
-        eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never).
+        eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never), once
+            updates have begun: a ``kind="eval"`` row without ``final`` at the end of the episode that reaches the
+            next multiple (see :class:`~recede.algos._online.StepBudgetAgent`); its episodes reset from seeds
+            1 000 000 + i, as the final evaluation's do.
         eval_episodes: episodes per periodic evaluation.
+        keep_every: also keep the checkpoint at the end of the episode that reaches the next multiple of this many
+            env steps, as ``checkpoints/at<env_steps>/`` (``load_agent(run, checkpoint="at10000")``; 0: only
+            ``latest``).
         final_eval_episodes: noise-free episodes of the evaluation that ends training (the figure a run reports:
             TD-MPC2's protocol is 10; 0: none).
         compile: ``torch.compile`` the planning rollout and the update (GPU; the first calls pay compile time).
@@ -125,20 +131,23 @@ class TDMPC2Config(RecipeConfig):
     compile: bool = False
     precision: str = "float32"
     checkpoint_every: int = 1
+    keep_every: int = 0
     task_dim: int | None = None
     action_mask: bool = True
 
     RECIPE: ClassVar[str] = "TD-MPC2"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
-                                            "checkpoint_every")
+                                            "checkpoint_every", "keep_every")
 
     def validate(self) -> None:
         if self.size not in TDMPC2_SIZES:
             raise ValueError(f"size must be one of {', '.join(TDMPC2_SIZES)}, got {self.size!r}")
         self.check_positive_ints(self, "steps", "batch_size", "horizon", "samples", "elites", "iterations",
                                  "checkpoint_every", "eval_episodes", "std_min_decay_steps")
-        if not isinstance(self.final_eval_episodes, int) or self.final_eval_episodes < 0:
-            raise ValueError(f"final_eval_episodes must be an int >= 0, got {self.final_eval_episodes!r}")
+        for name in ("final_eval_episodes", "eval_every", "keep_every"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name} must be an int >= 0, got {v!r}")
         tasks = task_names(self.env)
         repeats = self.action_repeat if isinstance(self.action_repeat, (list, tuple)) else [self.action_repeat]
         if isinstance(self.action_repeat, (list, tuple)) and len(repeats) != len(tasks):
