@@ -1,12 +1,19 @@
 """PlaNet from pixels on dm_control cartpole (issue 15 §4): learning curves, speed and the trust horizon.
 
-    python benchmarks/planet.py --task swingup --seed 0 --steps 50000 --preset small   # one seed (~1 h, 2 cores)
+    python benchmarks/planet.py --task swingup --seeds 0 1 2   # small preset, 50k env steps (~1 h a seed, 2 cores)
     python benchmarks/planet.py --report        # table + PNG against the published pixel curves
     python benchmarks/planet.py --speed         # ms per planning step and per update (small; --preset to change)
     python benchmarks/planet.py --trust RUN_DIR # predicted vs real reward, k = 1..50 steps open-loop
 
-A run writes ``benchmarks/results/planet_<task>_s<N>.json`` (provenance, learning curve of noise-free
-evaluations, wall time, plan ms, update ms) and keeps its run directory in ``benchmarks/results/runs/``.
+The seeds train as a ``recede sweep`` (``recede.sweep``): each is ``recede train planet --env dmc:cartpole-TASK
+--preset small --seed N --steps 50000 --eval-every 10000 --eval-episodes 5 --set keep_every=10000`` in a run
+directory of its own, under ``benchmarks/results/runs/planet_TASK_sweep_sSEEDS/`` (``--out`` to choose; an
+existing sweep there is resumed, ``--workers 2`` trains two seeds at once). The run evaluates itself noise-free
+every 10k env steps (5 episodes, reset seeds 2 000 000 + i) and keeps its checkpoint there
+(``checkpoints/at10000/``, ...: the early models ``claims/claim1_replanning.py`` compares with the final one),
+then ends with the final evaluation (10 episodes, seeds 1 000 000 + i). Each seed's
+``benchmarks/results/planet_<task>_s<N>.json`` holds the learning curve (those evaluations), the final return, wall
+time, plan ms, update ms, the config, the run directory, the commands and provenance.
 The reference curves are ``/work/shared/reference-results/dmc_vision/METHOD_cartpole_TASK.csv``
 (danijar/dreamerv3's score files, 64 x 64 frames; PlaNet's own table is in that folder's README).
 """
@@ -14,8 +21,10 @@ The reference curves are ``/work/shared/reference-results/dmc_vision/METHOD_cart
 from __future__ import annotations
 
 import argparse
+import csv
 import glob
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -26,7 +35,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import provenance  # noqa: E402
 
-from recede._io import atomic_write_json  # noqa: E402
+from recede._io import atomic_write_json, read_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 REFERENCE = Path("/work/shared/reference-results/dmc_vision")
@@ -34,53 +43,67 @@ REFERENCE_METHODS = ("dreamerv3", "drqv2", "curl", "sac")
 TARGETS = {"swingup": 300.0, "balance": 600.0}  # issue 15 §4, at 50k env steps
 
 
-def run(task: str, seed: int, steps: int, preset: str, eval_every: int, eval_episodes: int) -> dict:
-    """Train one seed, evaluating noise-free every ``eval_every`` env steps; the result dict (also written)."""
-    from recede.algos import PlaNet, planet_preset
+def train_seeds(task: str, seeds: list[int], steps: int, preset: str, eval_every: int, eval_episodes: int, *,
+                threads: int = 1, out: Path | None = None, workers: int = 1, executor: str = "local",
+                env: str | None = None) -> list[dict]:
+    """Train every seed through ``recede sweep``'s library, each run ``recede train planet --env dmc:cartpole-TASK
+    --preset PRESET --seed N --steps STEPS --eval-every E --eval-episodes K --set keep_every=E`` in a run
+    directory of its own; then write each seed's result file from its run directory. ``out``: the sweep directory
+    (default ``RESULTS/runs/planet_TASK_sweep_sSEEDS``; an existing sweep there is resumed). ``env`` replaces
+    ``dmc:cartpole-TASK`` (smoke tests)."""
+    from recede.sweep import Sweep, SweepSpec
 
-    run_dir = RESULTS / "runs" / f"planet_{task}_s{seed}"
-    resume = (run_dir / "config.json").is_file()
-    config = planet_preset(f"dmc:cartpole-{task}", preset, seed=seed, steps=steps)
-    agent = PlaNet(config=None if resume else config, run_dir=run_dir, resume=resume, preset=preset,
-                   **({"steps": steps} if resume else {}))
-    start, curve = time.perf_counter(), []
-    for target in [*range(eval_every, steps, eval_every), steps]:
-        agent.learn(target)
-        if target < steps:
-            snapshot(run_dir, agent.env_steps)
-            curve.append({"env_steps": agent.env_steps, "eval_return": agent.evaluate(eval_episodes,
-                                                                                     seed=2_000_000).mean_return})
-    wall = time.perf_counter() - start
-    rows = agent.metrics
-    final = [r for r in rows if r.get("kind") == "eval"][-1]
-    curve.append({"env_steps": int(final["env_steps"]), "eval_return": float(final["ret"])})
+    env = env or f"dmc:cartpole-{task}"
+    flags = ["--preset", preset, "--steps", str(steps), "--eval-every", str(eval_every),
+             "--eval-episodes", str(eval_episodes), "--set", f"keep_every={eval_every}"]
+    spec = SweepSpec("planet", [env], seeds, flags=flags, threads=threads)
+    where = out if out is not None else RESULTS / "runs" / f"planet_{task}_sweep_s{'-'.join(map(str, seeds))}"
+
+    def show(statuses: list) -> None:
+        for st in statuses:
+            if st.state in ("done", "failed", "skipped") and st.name not in shown:
+                shown.add(st.name)
+                print(f"{st.name}: {st.state}" + (f" ({st.error})" if st.error else
+                                                  f", {st.env_steps} env steps, {st.elapsed_s or 0:.0f} s"),
+                      flush=True)
+
+    shown: set[str] = set()
+    result = Sweep(spec, where, workers=workers, executor=executor, retries=0).run(
+        resume=(where / "sweep.json").is_file(), on_update=show)
+    records = []
+    for seed, r in zip(seeds, result.runs, strict=True):
+        if r.state == "done":
+            res = seed_result(task, seed, Path(r.run_dir), r.result or {}, preset=preset)
+            atomic_write_json(RESULTS / f"planet_{task}_s{seed}.json", res)
+            records.append(res)
+    failed = [r for r in result.runs if r.state != "done"]
+    if failed:
+        raise SystemExit(f"{len(failed)} run(s) failed: " + "; ".join(f"{r.name}: {r.error}" for r in failed))
+    return records
+
+
+def seed_result(task: str, seed: int, run_dir: Path, closing: dict, *, preset: str) -> dict:
+    """One seed's result file from its run directory: the learning curve (every evaluation row of its
+    ``metrics.csv``: the periodic ones, then the final one), the final return and the medians of plan and update
+    ms over its MPC episodes; ``closing``: ``recede train``'s closing JSON (its wall time)."""
+    config = read_json(run_dir / "config.json")["config"]
+    with open(run_dir / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    evals = [r for r in rows if r.get("kind") == "eval"]
+    final = ([r for r in evals if r.get("final") == "True"] or evals)[-1]
+    curve = [{"env_steps": int(r["env_steps"]), "eval_return": float(r["ret"])} for r in evals]
     mpc = [r for r in rows if r.get("kind") == "mpc"]
-    agent.close()
-    res = {"task": task, "seed": seed, "steps": steps, "preset": preset, "config": agent.config.to_dict(),
-           "curve": curve, "final_eval_return": float(final["ret"]),
-           "final_eval_episodes": agent.config.final_eval_episodes,
-           "wall_s": round(wall, 1), "plan_ms": _median(mpc, "plan_ms"), "update_ms": _median(mpc, "update_ms"),
-           "run_dir": str(run_dir), "command": " ".join(sys.argv), "provenance": provenance()}
-    atomic_write_json(RESULTS / f"planet_{task}_s{seed}.json", res)
-    return res
-
-
-def snapshot(run_dir: Path, env_steps: int) -> Path:
-    """A loadable copy of the run as it is now (config, checkpoint, replay; no TensorBoard) beside it, as
-    ``<run>_at<env_steps>``: the early models that ``claims/claim1_replanning.py`` compares with the final one."""
-    import shutil
-
-    dest = run_dir.with_name(f"{run_dir.name}_at{env_steps}")
-    tmp = dest.with_name(dest.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    shutil.copytree(run_dir, tmp, ignore=shutil.ignore_patterns("tb", "plots"))
-    shutil.rmtree(dest, ignore_errors=True)
-    tmp.rename(dest)
-    return dest
+    record = read_json(run_dir / "sweep_result.json") if (run_dir / "sweep_result.json").is_file() else {}
+    return {"task": task, "seed": seed, "steps": int(config["steps"]), "preset": preset, "config": config,
+            "curve": curve, "final_eval_return": float(final["ret"]),
+            "final_eval_episodes": int(config["final_eval_episodes"]),
+            "wall_s": round(float(closing["wall_s"]), 1), "plan_ms": _median(mpc, "plan_ms"),
+            "update_ms": _median(mpc, "update_ms"), "run_dir": str(run_dir), "command": " ".join(sys.argv),
+            "train_command": shlex.join(record.get("command", [])), "provenance": provenance()}
 
 
 def _median(rows: list[dict], key: str) -> float | None:
-    vals = [float(r[key]) for r in rows if r.get(key) is not None and np.isfinite(float(r[key]))]
+    vals = [float(r[key]) for r in rows if r.get(key) not in (None, "") and np.isfinite(float(r[key]))]
     return round(float(np.median(vals)), 1) if vals else None
 
 
@@ -259,12 +282,19 @@ def report() -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=("swingup", "balance"), default="swingup")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", "--seed", type=int, nargs="+", default=[0])
     p.add_argument("--steps", type=int, default=50_000, help="env steps")
     p.add_argument("--preset", choices=("small", "paper", "debug"), default="small")
-    p.add_argument("--eval-every", type=int, default=10_000)
+    p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations (and checkpoints "
+                   "kept)")
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, default=None, help="the sweep directory (default: "
+                   "results/runs/planet_TASK_sweep_sSEEDS); an existing sweep there is resumed")
+    p.add_argument("--workers", type=int, default=1,
+                   help="seeds trained at once (default 1, as the recorded wall times were: one seed at a time)")
+    p.add_argument("--executor", choices=("local", "ray", "auto"), default="local")
+    p.add_argument("--env", default=None, help=argparse.SUPPRESS)  # smoke tests: pendulum-pixels
     p.add_argument("--report", action="store_true")
     p.add_argument("--speed", action="store_true")
     p.add_argument("--speed-env", default="dmc:cartpole-swingup")
@@ -286,7 +316,10 @@ def main() -> None:
     elif a.trust:
         res = trust(a.trust, a.trust_episodes, a.horizon)
     else:
-        res = run(a.task, a.seed, a.steps, a.preset, a.eval_every, a.eval_episodes)
+        records = train_seeds(a.task, a.seeds, a.steps, a.preset, a.eval_every, a.eval_episodes, threads=a.threads,
+                              out=a.out, workers=a.workers, executor=a.executor, env=a.env)
+        print(json.dumps([{k: v for k, v in r.items() if k not in ("provenance", "config")} for r in records]))
+        return
     print(json.dumps({k: v for k, v in res.items() if k not in ("provenance", "config")}))
 
 

@@ -32,6 +32,7 @@ def trained():
     (dict(elites=64, samples=32), "elites"), (dict(explore_std=-0.1), "explore_std"),
     (dict(horizon=2.5), "horizon"), (dict(warm_start="yes"), "warm_start"), (dict(max_episode_steps=0),
                                                                                "max_episode_steps"),
+    (dict(eval_every=-1), "eval_every"), (dict(eval_episodes=0), "eval_episodes"), (dict(keep_every=-1), "keep_every"),
 ])
 def test_config_errors_name_the_setting(change, name):
     with pytest.raises(ValueError, match=name):
@@ -116,6 +117,72 @@ def test_a_run_resumes_with_its_env_steps_and_rows(tmp_path):
     assert again.env_steps == 500 and [r["env_steps"] for r in rows] == [100, 200, 300, 400, 500]
     assert json.loads((run / "config.json").read_text())["config"]["steps"] == 500
     assert type(load_agent(run)) is PlaNet
+
+
+# pendulum-pixels debug: 100 env steps an episode (50 agent steps, action repeat 2), 2 seed episodes; evaluations
+# every 200 env steps fall on episode ends (the first before any update), the last one where training ends
+PERIODIC = dict(steps=600, eval_every=200, eval_episodes=2, final_eval_episodes=1)
+
+
+@pytest.fixture(scope="module")
+def periodic():
+    """The same run twice in memory: ``benchmarks/planet.py``'s hand loop before it ran through a sweep
+    (``learn(target)`` then ``evaluate(eval_episodes, seed=2_000_000)`` at every multiple of ``eval_every`` short of
+    ``steps``, the final evaluation's row last), and ``learn()`` with ``eval_every``."""
+    hand = PlaNet(config=_debug(**{**PERIODIC, "eval_every": 0}))
+    c = hand.config
+    curve = []
+    for target in [*range(PERIODIC["eval_every"], c.steps, PERIODIC["eval_every"]), c.steps]:
+        hand.learn(target)
+        if target < c.steps:
+            curve.append((hand.env_steps, hand.evaluate(PERIODIC["eval_episodes"], seed=2_000_000).mean_return))
+    final = [r for r in hand.metrics if r["kind"] == "eval"][-1]
+    curve.append((final["env_steps"], final["ret"]))
+    agent = PlaNet(config=_debug(**PERIODIC))
+    return hand, curve, agent, agent.learn()
+
+
+def test_periodic_evaluations_are_eval_rows_equal_to_the_old_hand_loop(periodic):
+    hand, curve, agent, rows = periodic
+    assert [(r["kind"], r["env_steps"], r.get("final")) for r in rows] == [
+        ("seed", 100, None), ("seed", 200, None), ("eval", 200, None), ("mpc", 300, None), ("mpc", 400, None),
+        ("eval", 400, None), ("mpc", 500, None), ("mpc", 600, None), ("eval", 600, True)]
+    assert [(r["env_steps"], r["ret"]) for r in rows if r["kind"] == "eval"] == curve  # the same numbers, exactly
+    assert [r["ret"] for r in rows if r["kind"] != "eval"] == [r["ret"] for r in hand.metrics if r["kind"] != "eval"]
+    for a, b in zip(agent.model.state_dict().values(), hand.model.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+    assert len({r["ret"] for r in rows if r["kind"] == "eval"}) == 3  # the numbers are not all one value
+
+
+def test_a_resumed_run_repeats_no_evaluation_and_keeps_its_checkpoint_history(periodic, tmp_path):
+    _, _, _, rows = periodic
+    run = tmp_path / "run"
+    first = PlaNet(config=_debug(**PERIODIC, keep_every=200), run_dir=run, tensorboard=False)
+    first.learn(200)  # stopped right after the evaluation at 200 env steps (a resume that forgot it would repeat
+    # it at 300)
+    first.close()
+    assert [r["env_steps"] for r in first.metrics if r["kind"] == "eval"] == [200]
+    again = PlaNet(ENV, run_dir=run, resume=True, tensorboard=False)
+    got = again.learn()
+    again.close()
+    assert [(r["kind"], r["env_steps"]) for r in got] == [(r["kind"], r["env_steps"]) for r in rows]
+    assert [r["ret"] for r in got] == [r["ret"] for r in rows]  # resumed: the numbers of the uninterrupted run
+    assert run.joinpath("metrics.csv").read_text().count(",eval,") == 3
+    # the history: the checkpoint at the end of the episodes that reached 200, 400 and 600 env steps
+    from recede.algos._run import checkpoint_names
+
+    assert checkpoint_names(run) == ["latest", "at200", "at400", "at600"]
+    state = json.loads((run / "checkpoints" / "at400" / "state.json").read_text())
+    assert state["env_steps"] == 400 and state["metrics_rows"][-1]["kind"] == "eval"
+    early, late = load_agent(run, checkpoint="at200"), load_agent(run)
+    assert type(early) is PlaNet and early.updates == 0 and late.updates == again.updates
+    for a, b in zip(load_agent(run, checkpoint="at600").model.state_dict().values(),
+                    late.model.state_dict().values(), strict=True):
+        assert torch.equal(a, b)  # the final evaluation trains nothing
+    with pytest.raises(FileNotFoundError, match="no checkpoint 'at300'.*latest, at200, at400, at600"):
+        load_agent(run, checkpoint="at300")
+    with pytest.raises(ValueError, match="checkpoint must be the name"):
+        load_agent(run, checkpoint="../run")
 
 
 def test_a_nan_loss_stops_the_run_naming_the_loss_and_the_update(trained):

@@ -13,8 +13,9 @@ within each plan), with the same planner for every model of a panel:
 - ``pets``: the same task and planner through a PETS ensemble (5 members, TS-∞, 5 particles) fitted on one
   episode of random actions (200 transitions: a mediocre model), then on 4 episodes (1 random + 3 of PETS).
 - ``planet``: PlaNet on dm_control cartpole-swingup from pixels (``benchmarks/planet.py``'s runs, small
-  preset, CEM H 12): the model after 10k env steps (early, ``planet_swingup_sN_at10000``) and after 50k
-  (late, ``planet_swingup_sN``), 2 noise-free episodes each; a seed whose run directories are absent is skipped.
+  preset, CEM H 12): the model after 10k env steps (early: the run's ``checkpoints/at10000``, kept by the run
+  itself, or the copy ``planet_swingup_sN_at10000`` that the script made before it ran its seeds as a sweep) and
+  after 50k (late, the run's latest checkpoint), 2 noise-free episodes each; a seed without both is skipped.
 """
 
 from __future__ import annotations
@@ -77,14 +78,13 @@ def planet_part(seeds: list[int], quick: bool, runs: Path) -> dict:
 
     out = {"k": ks(12), "models": {"early (10k env steps)": [], "late (50k env steps)": []}, "seeds": []}
     for seed in seeds:
-        dirs = {"early (10k env steps)": runs / f"planet_swingup_s{seed}_at10000",
-                "late (50k env steps)": runs / f"planet_swingup_s{seed}"}
-        if not all((d / "config.json").is_file() for d in dirs.values()):
-            print(f"planet seed {seed}: no run directories in {runs}, skipped", flush=True)
+        models = planet_models(runs, seed)
+        if models is None:
+            print(f"planet seed {seed}: no run with a model at 10k env steps in {runs}, skipped", flush=True)
             continue
         out["seeds"].append(seed)
-        for label, d in dirs.items():
-            agent = load_agent(d)
+        for label, (d, checkpoint) in zip(out["models"], models, strict=True):
+            agent = load_agent(d, checkpoint=checkpoint)
             rets = []
             for k in out["k"]:
                 agent.mpc.replan_every = k
@@ -95,6 +95,25 @@ def planet_part(seeds: list[int], quick: bool, runs: Path) -> dict:
             print(f"planet {label:22s} seed {seed}: " + "  ".join(f"k={k}: {r:6.1f}" for k, r in
                                                                  zip(out["k"], rets, strict=True)), flush=True)
     return out
+
+
+def planet_models(runs: Path, seed: int, early_steps: int = 10_000
+                  ) -> tuple[tuple[Path, str | None], tuple[Path, str | None]] | None:
+    """``((run, checkpoint), (run, checkpoint))`` of seed ``seed``'s early (``early_steps`` env steps) and late
+    models for :func:`~recede.algos.load_agent`: the newest run of ``benchmarks/planet.py``'s sweeps under ``runs``
+    that kept ``checkpoints/at10000``, else the run and its ``_at10000`` copy that the script wrote before it ran
+    its seeds as a sweep (``None``: neither)."""
+    kept = f"at{early_steps}"
+    swept = [d for d in runs.glob(f"planet_swingup_sweep_*/dmc_cartpole-swingup/*/seed-{seed}")
+             if (d / "checkpoints" / kept / "state.json").is_file()
+             and (d / "checkpoints" / "latest" / "state.json").is_file()]
+    if swept:
+        d = max(swept, key=lambda d: (d / "checkpoints" / "latest" / "state.json").stat().st_mtime)
+        return (d, kept), (d, None)
+    early, late = runs / f"planet_swingup_s{seed}_{kept}", runs / f"planet_swingup_s{seed}"
+    if (early / "config.json").is_file() and (late / "config.json").is_file():
+        return (early, None), (late, None)
+    return None
 
 
 def main() -> None:

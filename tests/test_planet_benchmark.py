@@ -1,0 +1,75 @@
+"""benchmarks/planet.py: its seeds train through ``recede sweep`` and give the result files ``--report`` reads, with
+the models kept along the way that claims/claim1_replanning.py compares."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("dm_control")
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "planet.py"
+# the keys of a seed's result file as the script wrote them before its seeds ran through a sweep
+KEYS = {"task", "seed", "steps", "preset", "config", "curve", "final_eval_return", "final_eval_episodes", "wall_s",
+        "plan_ms", "update_ms", "run_dir", "command", "provenance"}
+
+
+def _module(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeypatch, capsys):
+    from recede.algos import load_agent
+    from recede.sweep._run import RECORD
+
+    env = dict(os.environ, OMP_NUM_THREADS="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
+               PYTHONPATH=os.pathsep.join([str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])]))
+    # debug preset on dm_control cartpole: 400 env steps an episode (50 agent steps x 8), 2 seed episodes, then one
+    # with 5 updates; an evaluation (and a kept checkpoint) every 400 env steps, the final evaluation at 1200
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--task", "swingup", "--seeds", "0", "--preset", "debug",
+                           "--steps", "1200", "--eval-every", "400", "--eval-episodes", "1", "--results",
+                           str(tmp_path)], env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads((tmp_path / "planet_swingup_s0.json").read_text())
+    assert KEYS <= set(res) and set(res) - KEYS == {"train_command"}
+    run = Path(res["run_dir"])
+    assert run == tmp_path / "runs" / "planet_swingup_sweep_s0" / "dmc_cartpole-swingup" / "default" / "seed-0"
+    assert json.loads((run / RECORD).read_text())["state"] == "done"
+    assert res["train_command"].startswith("recede train planet --env dmc:cartpole-swingup --seed 0 ")
+    assert "--eval-every 400 --eval-episodes 1 --set keep_every=400" in res["train_command"]
+    assert [c["env_steps"] for c in res["curve"]] == [400, 800, 1200]
+    assert res["curve"][-1]["eval_return"] == res["final_eval_return"] and res["final_eval_episodes"] == 1
+    assert res["config"]["eval_every"] == 400 and res["steps"] == 1200 and res["plan_ms"] > 0 and res["wall_s"] > 0
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["at1200", "at400", "at800", "latest"]
+
+    # claim 1 finds the early and the late model of the run, and the copies the script made before
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks" / "claims"))
+    claim1 = _module("claim1_replanning", ROOT / "benchmarks" / "claims" / "claim1_replanning.py")
+    runs = tmp_path / "runs"
+    assert claim1.planet_models(runs, 0, early_steps=400) == ((run, "at400"), (run, None))
+    assert load_agent(run, checkpoint="at400").updates == 0 and load_agent(run).updates == 5
+    assert claim1.planet_models(runs, 1, early_steps=400) is None
+    for name in ("planet_swingup_s1", "planet_swingup_s1_at400"):
+        shutil.copytree(run, runs / name)
+    assert claim1.planet_models(runs, 1, early_steps=400) == ((runs / "planet_swingup_s1_at400", None),
+                                                             (runs / "planet_swingup_s1", None))
+
+    # --report reads the result file as it read the old ones
+    bench = _module("planet_benchmark", SCRIPT)
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    bench.report()
+    table = capsys.readouterr().out
+    assert f"| swingup | 1 | 1200 | {res['final_eval_return']:.0f} ± 0 |" in table
+    assert (tmp_path / "planet_curves.png").stat().st_size > 10_000
