@@ -183,6 +183,11 @@ def test_a_resumed_run_repeats_no_evaluation_and_keeps_its_checkpoint_history(pe
         load_agent(run, checkpoint="at300")
     with pytest.raises(ValueError, match="checkpoint must be the name"):
         load_agent(run, checkpoint="../run")
+    res = CliRunner().invoke(cli, ["eval", str(run), "--checkpoint", "at400", "--episodes", "1", "--max-steps", "3"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output.strip().splitlines()[-1])["checkpoint"] == "at400"
+    res = CliRunner().invoke(cli, ["eval", str(run), "--checkpoint", "at300"])
+    assert res.exit_code == 2 and "--checkpoint" in res.output and "at200, at400" in res.output
 
 
 def test_a_nan_loss_stops_the_run_naming_the_loss_and_the_update(trained):

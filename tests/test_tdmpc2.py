@@ -269,6 +269,30 @@ def test_run_dir_resume_continues(tmp_path):
     again.close()
 
 
+def test_periodic_evaluations_wait_for_updates_and_a_resume_repeats_none(tmp_path):
+    """TD-MPC2's periodic evaluations (StepBudgetAgent's, with this recipe's rules): none before the updates begin
+    (the ones due by then run once, at the end of the first episode with updates), one beside the final evaluation
+    at the end; a run stopped right after one and resumed repeats none and gives the uninterrupted run's rows."""
+    rows = _debug_agent(eval_every=20, eval_episodes=1).learn()
+    evals = [(r["env_steps"], r.get("final")) for r in rows if r["kind"] == "eval"]
+    first_mpc = next(r for r in rows if r["kind"] == "mpc")
+    assert evals[0][0] > 40 and evals[0][0] < first_mpc["env_steps"]  # seed_steps=40: the pre-training's episode
+    assert evals[-2:] == [(90, None), (90, True)]
+    torch.manual_seed(0)
+    cfg = tdmpc2_preset("cartpole-balance", "debug", steps=90, seed_steps=40, max_episode_steps=30, eval_every=20,
+                        eval_episodes=1, keep_every=40)
+    agent = TDMPC2("cartpole-balance", config=cfg, run_dir=tmp_path / "run", tensorboard=False)
+    agent.learn(evals[0][0])
+    agent.close()
+    again = TDMPC2("cartpole-balance", run_dir=tmp_path / "run", resume=True, tensorboard=False)
+    got = again.learn()
+    again.close()
+    strip = ("plan_ms", "update_ms", "agent_steps_per_s", "episode_s")
+    assert [{k: v for k, v in r.items() if k not in strip} for r in got] == \
+        [{k: v for k, v in r.items() if k not in strip} for r in rows]
+    assert (tmp_path / "run" / "checkpoints" / f"at{evals[0][0]}" / "state.json").is_file()
+
+
 def test_config_errors_name_the_setting():
     with pytest.raises(ValueError, match="size"):
         TDMPC2Config(env="x", size="huge")
@@ -280,6 +304,9 @@ def test_config_errors_name_the_setting():
         TDMPC2Config(env="x", execute="best")
     with pytest.raises(ValueError, match="tau"):
         TDMPC2Config(env="x", tau=0.0)
+    for name in ("eval_every", "keep_every"):
+        with pytest.raises(ValueError, match=f"{name} must be an int >= 0"):
+            TDMPC2Config(env="x", **{name: -1})
 
 
 def test_cli_train_tdmpc2_passes_its_settings(tmp_path):

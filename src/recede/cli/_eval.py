@@ -20,10 +20,13 @@ __all__ = ["eval_cmd"]
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="torch intra-op threads.")
 @click.option("--task", "task_name", default=None,
               help="The task to evaluate, for a run of several (one of its --env names).")
+@click.option("--checkpoint", default=None, metavar="NAME",
+              help="One of the run's checkpoints (default latest; at10000: the one kept at 10 000 env steps, see the "
+                   "keep_every setting).")
 def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_steps: int | None, threads: int,
-             task_name: str | None) -> None:
-    """Replay the agent saved in RUN_DIR (its latest checkpoint) and report episode returns (a multi-task run: of
-    one --task)."""
+             task_name: str | None, checkpoint: str | None) -> None:
+    """Replay the agent saved in RUN_DIR (its latest checkpoint, or --checkpoint) and report episode returns (a
+    multi-task run: of one --task)."""
     from gymnasium.error import DependencyNotInstalled
 
     from recede._io import UnsafeCheckpointError
@@ -31,9 +34,10 @@ def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_step
 
     set_threads(threads)
     try:
-        agent = load_agent(run_dir)
+        agent = load_agent(run_dir, checkpoint=checkpoint)
     except (FileNotFoundError, ValueError, KeyError, UnsafeCheckpointError) as e:
-        raise click.UsageError(f"RUN_DIR: {e}") from None
+        flag = "--checkpoint" if checkpoint is not None and "checkpoint" in str(e) else "RUN_DIR"
+        raise click.UsageError(f"{flag}: {e}") from None
     tasks = agent.tasks
     if task_name is None and len(tasks) > 1:
         raise click.UsageError(f"--task: {run_dir} is a run of {len(tasks)} tasks; evaluate one with --task NAME, "
@@ -66,4 +70,5 @@ def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_step
         for i, (r, n) in enumerate(zip(res.returns, res.lengths, strict=True)):
             click.echo(f"episode {i + 1}: return {r:.1f} ({n} steps)", err=True)
     emit_json({"command": "eval", "run_dir": run_dir, "algo": agent.algo, "env": agent.env_name, **res.to_dict(),
-               "seed": seed, **({"task": task_name} if task_name is not None else {})})
+               "seed": seed, **({"task": task_name} if task_name is not None else {}),
+               **({"checkpoint": checkpoint} if checkpoint is not None else {})})
