@@ -46,10 +46,11 @@ class PlaNetConfig(RecipeConfig):
         precision: ``"float32"`` or ``"bfloat16"``, the arithmetic of the planning rollouts (training: float32).
         image_every: add the reconstruction / open-loop picture to TensorBoard every this many episodes (0: never).
         eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never): a
-            ``kind="eval"`` row without ``final`` at the end of the episode that reaches the next multiple, before
-            its checkpoint (see :class:`~recede.algos._online.StepBudgetAgent`); its episodes reset from seeds
-            2 000 000 + i, apart from the final evaluation's 1 000 000 + i. At the end of training the final
-            evaluation takes its place. ``benchmarks/planet.py`` runs 10 000 with 5 episodes.
+            ``kind="eval"`` row without ``final`` at the end of the episode that reaches the next multiple (one
+            evaluation however many multiples the episode crosses), before its checkpoint, so a resumed run repeats
+            none; its episodes reset from seeds 2 000 000 + i, apart from the final evaluation's 1 000 000 + i. At
+            the end of training the final evaluation takes its place. ``benchmarks/planet.py`` runs 10 000 with 5
+            episodes (dm_control's episodes are 1000 env steps: each evaluation sees the agent at a multiple).
         eval_episodes: episodes per periodic evaluation.
         final_eval_episodes: noise-free episodes of the evaluation that ends training (0: none).
         checkpoint_every: write ``checkpoints/latest`` every this many episodes (and at the end).

@@ -74,8 +74,9 @@ class TDMPC2Config(RecipeConfig):
         explore: add ``std``-scaled Gaussian noise to executed actions while training.
         eval_every: evaluate (noise-free, ``eval_episodes`` episodes) every this many env steps (0: never), once
             updates have begun: a ``kind="eval"`` row without ``final`` at the end of the episode that reaches the
-            next multiple (see :class:`~recede.algos._online.StepBudgetAgent`); its episodes reset from seeds
-            1 000 000 + i, as the final evaluation's do.
+            next multiple (one evaluation however many multiples the episode crosses), before its checkpoint, so a
+            resumed run repeats none; its episodes reset from seeds 1 000 000 + i, as the final evaluation's do, and
+            one falling at the end of training runs beside the final evaluation.
         eval_episodes: episodes per periodic evaluation.
         keep_every: also keep the checkpoint at the end of the episode that reaches the next multiple of this many
             env steps, as ``checkpoints/at<env_steps>/`` (``load_agent(run, checkpoint="at10000")``; 0: only
