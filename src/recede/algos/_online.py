@@ -149,6 +149,8 @@ class StepBudgetAgent(OnlineAgent):
     the episode's env steps are a multiple of ``eval_every`` (e.g. dm_control's 1000-step episodes and
     ``eval_every=10_000``) the evaluation sees the agent exactly at that multiple. One episode crossing several
     multiples gives one evaluation. At the end of training the final evaluation takes the place of a periodic one.
+    A recipe may change these rules (TD-MPC2 keeps its own: see :meth:`_periodic_eval_due` and
+    ``_final_replaces_periodic``).
 
     **Checkpoint history** (``keep_every`` > 0): at the end of the episode during which the env steps reach the
     next multiple of ``keep_every``, the checkpoint is also kept as ``checkpoints/at<env_steps>/``
@@ -157,6 +159,8 @@ class StepBudgetAgent(OnlineAgent):
 
     #: reset seeds of the periodic evaluations' episodes (``+ i``), apart from the final evaluation's 1_000_000
     periodic_eval_seed: ClassVar[int] = 2_000_000
+    #: at the end of training the final evaluation takes the place of a periodic one that falls there
+    _final_replaces_periodic: ClassVar[bool] = True
     _evals_done = 0  # periodic evaluations done: env steps // eval_every when the last one ran
     _keeps_done = 0  # likewise for the checkpoints kept (keep_every)
 
@@ -180,9 +184,6 @@ class StepBudgetAgent(OnlineAgent):
             self._evals_done = self.env_steps // c.eval_every
             if not (self.env_steps >= c.steps and c.final_eval_episodes and self._final_replaces_periodic):
                 self._periodic_evaluation(row, callback)
-
-    #: at the end of training the final evaluation takes the place of a periodic one that falls there
-    _final_replaces_periodic: ClassVar[bool] = True
 
     def _periodic_eval_due(self) -> bool:
         """Whether the episode just collected reached the next multiple of ``eval_every`` env steps."""
