@@ -87,7 +87,11 @@ def test_table_numbers_are_the_mean_ci_and_iqm_over_seeds(sweep_dir):
         assert g.env_steps == pytest.approx(np.mean([400 + s for s in g.seeds]))
         assert g.wall_s == pytest.approx(np.mean([10.0 + s for s in g.seeds]))
     assert groups[0].iqm == pytest.approx(25.0)  # mean of the middle two of 10, 20, 30, 100
+    np.random.rand(17)  # whatever numpy's global generator did before, the same seed gives the same table
     assert summarize(runs, reps=2000, seed=0) == groups  # a fixed bootstrap seed: the same table every time
+    state = np.random.get_state()
+    summarize(runs, reps=200, seed=3)
+    assert np.random.get_state()[1].tolist() == state[1].tolist()  # the global generator is given back
     table = markdown_table(groups)
     assert "| dmc:cartpole-swingup | lr=0.001 | 0, 1, 2, 3 | **40.0** |" in table
     assert f"{groups[0].ci_low:.1f} – {groups[0].ci_high:.1f} | 25.0 | 402 | 11.5 |" in table

@@ -236,11 +236,18 @@ def summarize(runs: Sequence[RunResult], *, reps: int = 2000, seed: int = 0,
         def both(s: np.ndarray) -> np.ndarray:
             return np.array([metrics.aggregate_mean(s), metrics.aggregate_iqm(s)])
 
-        with warnings.catch_warnings():  # arch's notice that RandomState gives way to Generator one day
-            warnings.simplefilter("ignore", FutureWarning)
-            point, interval = library.get_interval_estimates(
-                {"g": scores}, both, reps=reps, confidence_interval_size=confidence,
-                random_state=np.random.RandomState(seed))
+        # rliable 1.2 under arch 7 draws part of its bootstrap from numpy's global generator whatever random_state
+        # says (the same call gave CI lows of 12.5, 14.9 and 15.0): seed that too, and give it back afterwards
+        global_state = np.random.get_state()
+        np.random.seed(seed)
+        try:
+            with warnings.catch_warnings():  # arch's notice that RandomState gives way to Generator one day
+                warnings.simplefilter("ignore", FutureWarning)
+                point, interval = library.get_interval_estimates(
+                    {"g": scores}, both, reps=reps, confidence_interval_size=confidence,
+                    random_state=np.random.RandomState(seed))
+        finally:
+            np.random.set_state(global_state)
         (mean, iqm), ci = point["g"], interval["g"]
         steps = [r.env_steps for r in rs if r.env_steps is not None]
         walls = [r.wall_s for r in rs if r.wall_s is not None]
