@@ -76,7 +76,8 @@ def pets_part(seeds: list[int], quick: bool, steps: int) -> dict:
 def planet_part(seeds: list[int], quick: bool, runs: Path) -> dict:
     from recede.algos import load_agent
 
-    out = {"k": ks(12), "models": {"early (10k env steps)": [], "late (50k env steps)": []}, "seeds": []}
+    out = {"k": ks(12), "models": {"early (10k env steps)": [], "late (its last checkpoint)": []}, "seeds": [],
+           "runs": []}
     for seed in seeds:
         models = planet_models(runs, seed)
         if models is None:
@@ -85,6 +86,8 @@ def planet_part(seeds: list[int], quick: bool, runs: Path) -> dict:
         out["seeds"].append(seed)
         for label, (d, checkpoint) in zip(out["models"], models, strict=True):
             agent = load_agent(d, checkpoint=checkpoint)
+            out["runs"].append({"seed": seed, "model": label, "run": str(d), "checkpoint": checkpoint,
+                                "env_steps": agent.env_steps, "config": agent.config.to_dict()})
             rets = []
             for k in out["k"]:
                 agent.mpc.replan_every = k
@@ -104,7 +107,9 @@ def planet_models(runs: Path, seed: int, early_steps: int = 10_000
     that kept ``checkpoints/at10000``, else the run and its ``_at10000`` copy that the script wrote before it ran
     its seeds as a sweep (``None``: neither)."""
     kept = f"at{early_steps}"
-    swept = [d for d in runs.glob(f"planet_swingup_sweep_*/dmc_cartpole-swingup/*/seed-{seed}")
+    candidates = [*runs.glob(f"planet_swingup_sweep_*/dmc_cartpole-swingup/*/seed-{seed}"),
+                  *runs.glob(f"planet_swingup_*_s{seed}")]  # sweeps, and single runs that keep checkpoints
+    swept = [d for d in candidates
              if (d / "checkpoints" / kept / "state.json").is_file()
              and (d / "checkpoints" / "latest" / "state.json").is_file()]
     if swept:
@@ -142,12 +147,12 @@ def main() -> None:
             series["exact model"] = (parts["exact"]["k"], parts["exact"]["returns"])
         for label, ys in parts.get("pets", {}).get("models", {}).items():
             series[f"PETS, {label}"] = (parts["pets"]["k"], ys)
-        panels.append({"title": "Pendulum: return vs actions per plan", "xlabel": "k (actions executed per plan; "
-                       "20 = open loop)", "ylabel": "return", "logx": True, "series": series})
+        panels.append({"title": "Pendulum: return vs actions per plan", "xlabel": "k, actions per plan (20: open loop)",
+                       "ylabel": "return", "logx": True, "series": series})
     planet = parts.get("planet", {})
     if any(planet.get("models", {}).values()):
-        panels.append({"title": f"PlaNet cartpole-swingup (seeds {planet['seeds']})", "xlabel": "k (12 = open "
-                       "loop)", "ylabel": "return", "logx": True,
+        panels.append({"title": f"PlaNet cartpole-swingup (seeds {planet['seeds']})",
+                       "xlabel": "k, actions per plan (12: open loop)", "ylabel": "return", "logx": True,
                        "series": {label: (planet["k"], ys) for label, ys in planet["models"].items() if ys}})
     figure(png, panels, caption=budget)
     publish(png, args)
