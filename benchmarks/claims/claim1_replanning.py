@@ -73,7 +73,7 @@ def pets_part(seeds: list[int], quick: bool, steps: int) -> dict:
     return out
 
 
-def planet_part(seeds: list[int], quick: bool, runs: Path) -> dict:
+def planet_part(seeds: list[int], quick: bool, runs: Path, episodes: int = 2) -> dict:
     from recede.algos import load_agent
 
     out = {"k": ks(12), "models": {"early (10k env steps)": [], "late (its last checkpoint)": []}, "seeds": [],
@@ -91,7 +91,7 @@ def planet_part(seeds: list[int], quick: bool, runs: Path) -> dict:
             rets = []
             for k in out["k"]:
                 agent.mpc.replan_every = k
-                r = agent.evaluate(1 if quick else 2, seed=4_000_000, max_steps=10 if quick else None)
+                r = agent.evaluate(1 if quick else episodes, seed=4_000_000, max_steps=10 if quick else None)
                 rets.append(float(np.mean(r.returns)))
             agent.close()
             out["models"][label].append(rets)
@@ -125,6 +125,7 @@ def main() -> None:
     p = parser(__doc__)
     p.add_argument("--parts", nargs="+", choices=("exact", "pets", "planet"), default=["exact", "pets", "planet"])
     p.add_argument("--planet-runs", type=Path, default=PLANET_RUNS, help="where benchmarks/planet.py's runs are")
+    p.add_argument("--planet-episodes", type=int, default=2, help="evaluation episodes per PlaNet point")
     args = p.parse_args()
     start(args)
     steps = 20 if args.quick else 200
@@ -135,10 +136,10 @@ def main() -> None:
     if "pets" in args.parts:
         parts["pets"] = pets_part(args.seeds, args.quick, steps)
     if "planet" in args.parts:
-        parts["planet"] = planet_part(args.seeds, args.quick, args.planet_runs)
+        parts["planet"] = planet_part(args.seeds, args.quick, args.planet_runs, args.planet_episodes)
     budget = (f"Pendulum-v1 from hanging down, {steps} steps, iCEM H 20 × 200 samples × 3 it. for the exact model "
-              "and PETS (5 members, TS-∞, 5 particles); PlaNet small on cartpole-swingup from pixels, CEM H 12 × "
-              "400 × 5 it., 2 episodes per point; seeds " + ", ".join(map(str, args.seeds)))
+              "and PETS (5 members, TS-∞, 5 particles); PlaNet on cartpole-swingup from pixels (runs and configs in the JSON), CEM H 12 × "
+              f"400 × 5 it., {args.planet_episodes} episodes per point; seeds " + ", ".join(map(str, args.seeds)))
     png = write("claim1", args, {"budget": budget, "parts": parts})
     panels = []
     if "exact" in parts or "pets" in parts:
