@@ -139,7 +139,8 @@ def main() -> None:
         parts["planet"] = planet_part(args.seeds, args.quick, args.planet_runs, args.planet_episodes)
     budget = (f"Pendulum-v1 from hanging down, {steps} steps, iCEM H 20 × 200 samples × 3 it. for the exact model "
               "and PETS (5 members, TS-∞, 5 particles); PlaNet on cartpole-swingup from pixels (runs and configs in "
-              f"the JSON), CEM H 12 × 400 × 5 it., {args.planet_episodes} episodes per point; seeds " + ", ".join(map(str, args.seeds)))
+              f"the JSON), CEM H 12 × 400 × 5 it., {args.planet_episodes} episodes per point; seeds "
+              + ", ".join(map(str, args.seeds)))
     png = write("claim1", args, {"budget": budget, "parts": parts})
     panels = []
     if "exact" in parts or "pets" in parts:
