@@ -85,7 +85,8 @@ def _progress_view() -> Any:
 @click.option("--preset", default=None, type=click.Choice(["small", "paper", "debug"]),
               help="small (the default): 32 x 32 frames and a CPU-sized search; paper: PlaNet's 64 x 64 networks and "
                    "budgets (GPU); debug: tests.")
-@click.option("--size", type=click.Choice(["debug", "small", "paper"]), default=None, help="Override the RSSM size.")
+@click.option("--size", type=click.Choice(["debug", "small", "medium", "paper"]), default=None,
+              help="Override the RSSM size (medium: 64 x 64 frames, half the paper's channels).")
 @click.option("--device", default="cpu", show_default=True, help="torch device: cpu, cuda, cuda:1, mps ...")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help=THREADS_HELP)
 @click.option("--seed-episodes", type=click.IntRange(min=1), default=None, help="Random episodes before training.")

@@ -82,10 +82,12 @@ class RSSMConfig:
         return dataclasses.asdict(self)
 
 
-# "paper": PlaNet's networks on 64 x 64 frames; "small": the CPU pair on 32 x 32 with PlaNet's latent sizes;
-# "debug": 16 x 16 frames and narrow layers, for tests.
+# "paper": PlaNet's networks on 64 x 64 frames; "medium": PlaNet's 64 x 64 frames through half its channels (a
+# 1-pixel pole at 32 x 32 is aliased; 4x the convolution work of "small"); "small": the CPU pair on 32 x 32 with
+# PlaNet's latent sizes; "debug": 16 x 16 frames and narrow layers, for tests.
 RSSM_SIZES: dict[str, dict[str, Any]] = {
     "paper": dict(image_size=64, depth=32),
+    "medium": dict(image_size=64, depth=16),
     "small": dict(image_size=32, depth=16),
     "debug": dict(image_size=16, depth=8, deter_dim=32, stoch_dim=8, hidden_dim=32, reward_dim=32),
 }
