@@ -254,6 +254,15 @@ def test_play_vs_minimax_counts():
     assert sum(res.values()) == 6 and res["wins"] == 0  # an untrained agent cannot beat a perfect player
 
 
+def test_board_game_evaluate_reports_scores_and_moves():
+    agent = MuZero(config=muzero_preset("tictactoe", "debug"))
+    res = agent.evaluate(3, simulations=4)
+    counts = {k: res.games["first"][k] + res.games["second"][k] for k in ("wins", "draws", "losses")}
+    assert len(res.returns) == len(res.lengths) == 6
+    assert [res.returns.count(v) for v in (1.0, 0.0, -1.0)] == [counts["wins"], counts["draws"], counts["losses"]]
+    assert all(2 <= n <= 5 for n in res.lengths) and res.env_steps == sum(res.lengths)  # 2..5 own moves a game
+
+
 # ------------------------------------------------------------------------------------ CLI
 def test_cli_train_and_play(tmp_path):
     run = tmp_path / "ttt"

@@ -91,6 +91,7 @@ def main() -> None:
     args = p.parse_args()
     start(args)
     from recede.algos import PlaNet, load_agent, planet_preset
+    from recede.data import ReplayBuffer
 
     results: dict = {}
     if args.quick:
@@ -107,6 +108,7 @@ def main() -> None:
                     continue
                 print(f"cartpole-{task} seed {seed}", flush=True)
                 agent = load_agent(d)
+                agent.buffer = ReplayBuffer(d / "replay", obs_dtype=np.uint8)  # a loaded agent holds no replay
                 r = one(agent, updates=args.updates, checkpoints=6, episodes=args.episodes, seed=seed, quick=False)
                 agent.close()
                 results.setdefault(f"cartpole-{task}", {})[str(seed)] = r

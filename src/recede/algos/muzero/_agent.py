@@ -176,14 +176,14 @@ class MuZero(Agent):
             return super().evaluate(episodes, seed=seed, video=video, max_steps=max_steps, callback=callback,
                                     **act_kwargs)
         sims = act_kwargs.get("simulations")
-        first = play_vs_expert(self, episodes, agent_first=True, simulations=sims, seed=seed)
-        second = play_vs_expert(self, episodes, agent_first=False, simulations=sims, seed=seed + 1)
-        scores = [1.0] * (first["wins"] + second["wins"]) + [0.0] * (first["draws"] + second["draws"]) + \
-            [-1.0] * (first["losses"] + second["losses"])
+        games: list[tuple[float, int]] = []  # (score, agent moves) per game: first-player games, then second
+        first = play_vs_expert(self, episodes, agent_first=True, simulations=sims, seed=seed, record=games)
+        second = play_vs_expert(self, episodes, agent_first=False, simulations=sims, seed=seed + 1, record=games)
         out = None
         if video is not None:
             out = str(self._board_video(video, seed))
-        return EvalResult(tuple(scores), tuple([0] * len(scores)), 0, 1, out, {"first": first, "second": second})
+        scores, moves = (tuple(x) for x in zip(*games, strict=True))
+        return EvalResult(scores, moves, sum(moves), 1, out, {"first": first, "second": second})
 
     def _board_video(self, path: str | os.PathLike, seed: int) -> Path:
         """A GIF of one game against the expert, the agent moving first (one frame a move)."""

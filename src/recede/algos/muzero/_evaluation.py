@@ -15,12 +15,13 @@ __all__ = ["play_vs_expert", "play_vs_minimax", "evaluate_returns"]
 
 
 def play_vs_expert(agent: MuZero, games: int, *, agent_first: bool, simulations: int | None = None,
-                   seed: int = 0) -> dict[str, int]:
+                   seed: int = 0, record: list[tuple[float, int]] | None = None) -> dict[str, int]:
     """``games`` games of ``agent`` against its board game's expert player (``env.expert_move``: the perfect
     minimax player of tic-tac-toe, the alpha-beta player of Connect Four; seeded random among its best
     moves), played side by side with one batched search per agent move.
 
-    Returns ``{"wins", "draws", "losses"}`` from the agent's side.
+    Returns ``{"wins", "draws", "losses"}`` from the agent's side. ``record``: a list that receives one
+    ``(score, agent moves)`` pair per game in game order (score +1 a win, 0 a draw, -1 a loss).
     """
     rng = np.random.default_rng(seed)
     envs = [make_discrete_env(agent.config.env).unwrapped for _ in range(games)]
@@ -34,6 +35,7 @@ def play_vs_expert(agent: MuZero, games: int, *, agent_first: bool, simulations:
     agent_player = 0 if agent_first else 1
     result = {"wins": 0, "draws": 0, "losses": 0}
     live = list(range(games))
+    moved, scores = [0] * games, [0.0] * games
     while live:
         to_agent = [i for i in live if envs[i].to_play == agent_player]
         if to_agent:
@@ -45,14 +47,18 @@ def play_vs_expert(agent: MuZero, games: int, *, agent_first: bool, simulations:
         for i in live:
             e = envs[i]
             a = moves[i] if i in moves else e.expert_move(rng)
+            moved[i] += i in moves
             o, _, term, _, info = e.step(a)
             if term:
                 w = info["winner"]
                 result["draws" if w == -1 else ("wins" if w == agent_player else "losses")] += 1
+                scores[i] = 0.0 if w == -1 else (1.0 if w == agent_player else -1.0)
             else:
                 obs[i], legal[i] = o, info["action_mask"]
                 still.append(i)
         live = still
+    if record is not None:
+        record.extend(zip(scores, moved, strict=True))
     return result
 
 
