@@ -45,19 +45,22 @@ TARGETS = {"swingup": 300.0, "balance": 600.0}  # issue 15 §4, at 50k env steps
 
 def train_seeds(task: str, seeds: list[int], steps: int, preset: str, eval_every: int, eval_episodes: int, *,
                 threads: int = 1, out: Path | None = None, workers: int = 1, executor: str = "local",
-                env: str | None = None) -> list[dict]:
+                env: str | None = None, variant: str | None = None, extra: list[str] = ()) -> list[dict]:
     """Train every seed through ``recede sweep``'s library, each run ``recede train planet --env dmc:cartpole-TASK
     --preset PRESET --seed N --steps STEPS --eval-every E --eval-episodes K --set keep_every=E`` in a run
     directory of its own; then write each seed's result file from its run directory. ``out``: the sweep directory
     (default ``RESULTS/runs/planet_TASK_sweep_sSEEDS``; an existing sweep there is resumed). ``env`` replaces
-    ``dmc:cartpole-TASK`` (smoke tests)."""
+    ``dmc:cartpole-TASK`` (smoke tests). ``variant``: a setting other than the preset's, its flags ``extra``
+    (``--size medium``, ``--set updates_per_episode=100``) added to every run; its files are named
+    ``planet_TASK_VARIANT_sN.json``."""
     from recede.sweep import Sweep, SweepSpec
 
     env = env or f"dmc:cartpole-{task}"
     flags = ["--preset", preset, "--steps", str(steps), "--eval-every", str(eval_every),
-             "--eval-episodes", str(eval_episodes), "--set", f"keep_every={eval_every}"]
+             "--eval-episodes", str(eval_episodes), "--set", f"keep_every={eval_every}", *extra]
     spec = SweepSpec("planet", [env], seeds, flags=flags, threads=threads)
-    where = out if out is not None else RESULTS / "runs" / f"planet_{task}_sweep_s{'-'.join(map(str, seeds))}"
+    name = task if variant is None else f"{task}_{variant}"
+    where = out if out is not None else RESULTS / "runs" / f"planet_{name}_sweep_s{'-'.join(map(str, seeds))}"
 
     def show(statuses: list) -> None:
         for st in statuses:
@@ -73,8 +76,8 @@ def train_seeds(task: str, seeds: list[int], steps: int, preset: str, eval_every
     records = []
     for seed, r in zip(seeds, result.runs, strict=True):
         if r.state == "done":
-            res = seed_result(task, seed, Path(r.run_dir), r.result or {}, preset=preset)
-            atomic_write_json(RESULTS / f"planet_{task}_s{seed}.json", res)
+            res = seed_result(task, seed, Path(r.run_dir), r.result or {}, preset=preset, variant=variant)
+            atomic_write_json(result_path(task, seed, variant), res)
             records.append(res)
     failed = [r for r in result.runs if r.state != "done"]
     if failed:
@@ -82,10 +85,15 @@ def train_seeds(task: str, seeds: list[int], steps: int, preset: str, eval_every
     return records
 
 
-def seed_result(task: str, seed: int, run_dir: Path, closing: dict, *, preset: str) -> dict:
+def result_path(task: str, seed: int, variant: str | None = None) -> Path:
+    return RESULTS / (f"planet_{task}_s{seed}.json" if variant is None else f"planet_{task}_{variant}_s{seed}.json")
+
+
+def seed_result(task: str, seed: int, run_dir: Path, closing: dict, *, preset: str,
+                variant: str | None = None) -> dict:
     """One seed's result file from its run directory: the learning curve (every evaluation row of its
     ``metrics.csv``: the periodic ones, then the final one), the final return and the medians of plan and update
-    ms over its MPC episodes; ``closing``: ``recede train``'s closing JSON (its wall time)."""
+    ms over its MPC episodes; ``closing``: ``recede train``'s closing JSON (its wall time; ``{}``: unknown)."""
     config = read_json(run_dir / "config.json")["config"]
     with open(run_dir / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -94,10 +102,12 @@ def seed_result(task: str, seed: int, run_dir: Path, closing: dict, *, preset: s
     curve = [{"env_steps": int(r["env_steps"]), "eval_return": float(r["ret"])} for r in evals]
     mpc = [r for r in rows if r.get("kind") == "mpc"]
     record = read_json(run_dir / "sweep_result.json") if (run_dir / "sweep_result.json").is_file() else {}
-    return {"task": task, "seed": seed, "steps": int(config["steps"]), "preset": preset, "config": config,
+    return {"task": task, "seed": seed, "steps": int(config["steps"]), "preset": preset, "variant": variant,
+            "size": config["size"], "config": config,
             "curve": curve, "final_eval_return": float(final["ret"]),
             "final_eval_episodes": int(config["final_eval_episodes"]),
-            "wall_s": round(float(closing["wall_s"]), 1), "plan_ms": _median(mpc, "plan_ms"),
+            "wall_s": round(float(closing["wall_s"]), 1) if "wall_s" in closing else None,
+            "plan_ms": _median(mpc, "plan_ms"),
             "update_ms": _median(mpc, "update_ms"), "run_dir": str(run_dir), "command": " ".join(sys.argv),
             "train_command": shlex.join(record.get("command", [])), "provenance": provenance()}
 
@@ -240,6 +250,16 @@ def _reference(method: str, task: str) -> tuple[np.ndarray, np.ndarray] | None:
     return steps, np.array([data["reward"][data["step"] == s].mean() for s in steps])
 
 
+def task_results(task: str) -> dict[str | None, list[dict]]:
+    """Every result file of ``task``, by variant (``None``: the preset as it is), seeds in order."""
+    out: dict[str | None, list[dict]] = {}
+    for path in sorted(glob.glob(str(RESULTS / f"planet_{task}_*s*.json"))):
+        r = json.loads(Path(path).read_text())
+        if r.get("task") == task and Path(path) == result_path(task, r["seed"], r.get("variant")):
+            out.setdefault(r.get("variant"), []).append(r)
+    return dict(sorted(out.items(), key=lambda kv: (kv[0] is not None, kv[0] or "")))
+
+
 def report() -> None:
     """Markdown table (mean ± std over seeds at the last step, beside the references at 50k) and a PNG."""
     import matplotlib
@@ -248,31 +268,37 @@ def report() -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    print("| task | seeds | env steps | PlaNet (recede, small) | target | " + " | ".join(
+    print("| task | setting | seeds | env steps | PlaNet (recede) | target | " + " | ".join(
         f"{m} @50k" for m in REFERENCE_METHODS) + " | wall s / seed | plan ms | update ms |")
-    print("|---" * (9 + len(REFERENCE_METHODS) - 1) + "|")
+    print("|---" * (10 + len(REFERENCE_METHODS) - 1) + "|")
+    colours = iter(plt.rcParams["axes.prop_cycle"].by_key()["color"][4:] * 3)
     for ax, task in zip(axes, ("swingup", "balance"), strict=True):
-        runs = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / f"planet_{task}_s*.json")))]
+        by_variant = task_results(task)
+        every = [r for runs in by_variant.values() for r in runs]
         for m in REFERENCE_METHODS:
             ref = _reference(m, task)
             if ref is not None:
-                keep = ref[0] <= max([r["steps"] for r in runs] + [100_000])
+                keep = ref[0] <= max([r["steps"] for r in every] + [100_000])
                 ax.plot(ref[0][keep], ref[1][keep], "--", lw=1, label=m)
-        for r in runs:
-            ax.plot([c["env_steps"] for c in r["curve"]], [c["eval_return"] for c in r["curve"]], "k-", lw=1.5,
-                    label=f"recede PlaNet s{r['seed']}")
+        refs = []
+        for m in REFERENCE_METHODS:
+            ref = _reference(m, task)
+            refs.append("—" if ref is None else f"{np.interp(50_000, *ref):.0f}")
+        for variant, runs in by_variant.items():
+            colour = "k" if variant is None else next(colours)
+            for r in runs:
+                ax.plot([c["env_steps"] for c in r["curve"]], [c["eval_return"] for c in r["curve"]], "-",
+                        color=colour, lw=1.5, label=f"recede PlaNet {variant or r['preset']} s{r['seed']}")
+            finals = np.array([r["final_eval_return"] for r in runs])
+            walls = [r["wall_s"] for r in runs if r.get("wall_s") is not None]
+            steps = sorted({r["curve"][-1]["env_steps"] for r in runs})
+            print(f"| {task} | {variant or runs[0]['preset']} | {len(runs)} | {'–'.join(map(str, steps))} | "
+                  f"{finals.mean():.0f} ± {finals.std():.0f} | {TARGETS[task]:.0f} | " + " | ".join(refs) +
+                  f" | {np.mean(walls) if walls else float('nan'):.0f} | {runs[0]['plan_ms']} | "
+                  f"{runs[0]['update_ms']} |")
         ax.axhline(TARGETS[task], color="grey", lw=0.8)
         ax.set(title=f"cartpole-{task} from pixels", xlabel="env steps", ylabel="eval return")
         ax.legend(fontsize=7)
-        if runs:
-            finals = np.array([r["final_eval_return"] for r in runs])
-            refs = []
-            for m in REFERENCE_METHODS:
-                ref = _reference(m, task)
-                refs.append("—" if ref is None else f"{np.interp(50_000, *ref):.0f}")
-            print(f"| {task} | {len(runs)} | {runs[0]['steps']} | {finals.mean():.0f} ± {finals.std():.0f} | "
-                  f"{TARGETS[task]:.0f} | " + " | ".join(refs) +
-                  f" | {np.mean([r['wall_s'] for r in runs]):.0f} | {runs[0]['plan_ms']} | {runs[0]['update_ms']} |")
     fig.tight_layout()
     fig.savefig(RESULTS / "planet_curves.png", dpi=110)
     plt.close(fig)
@@ -295,6 +321,16 @@ def main() -> None:
                    help="seeds trained at once (default 1, as the recorded wall times were: one seed at a time)")
     p.add_argument("--executor", choices=("local", "ray", "auto"), default="local")
     p.add_argument("--env", default=None, help=argparse.SUPPRESS)  # smoke tests: pendulum-pixels
+    p.add_argument("--variant", default=None, help="name of a setting other than the preset's (with --size / --set); "
+                   "its result files are planet_TASK_VARIANT_sN.json")
+    p.add_argument("--size", default=None, help="the RSSM size (recede train planet --size), e.g. medium")
+    p.add_argument("--set", dest="settings", action="append", default=[], metavar="NAME=VALUE",
+                   help="any setting of the recipe (recede train planet --set), repeatable")
+    p.add_argument("--from-run", type=Path, default=None, metavar="RUN_DIR",
+                   help="write the result file of a run trained by hand (recede train planet --out RUN_DIR) for "
+                        "--task, --seeds (one) and --variant, instead of training")
+    p.add_argument("--closing", type=Path, default=None, help="with --from-run: the file holding recede train's "
+                   "closing JSON line (its wall time)")
     p.add_argument("--report", action="store_true")
     p.add_argument("--speed", action="store_true")
     p.add_argument("--speed-env", default="dmc:cartpole-swingup")
@@ -315,9 +351,21 @@ def main() -> None:
         res = speed(a.preset, a.speed_env, a.repeats)
     elif a.trust:
         res = trust(a.trust, a.trust_episodes, a.horizon)
+    elif a.from_run:
+        closing = {}
+        if a.closing is not None:
+            lines = [ln for ln in a.closing.read_text().splitlines() if ln.startswith("{")]
+            closing = json.loads(lines[-1]) if lines else {}
+        res = seed_result(a.task, a.seeds[0], a.from_run, closing, preset=a.preset, variant=a.variant)
+        atomic_write_json(result_path(a.task, a.seeds[0], a.variant), res)
     else:
+        extra = (["--size", a.size] if a.size else []) + [f for kv in a.settings for f in ("--set", kv)]
+        if extra and a.variant is None:
+            p.error("--size / --set: name the setting with --variant, so that its results do not replace the "
+                    "preset's")
         records = train_seeds(a.task, a.seeds, a.steps, a.preset, a.eval_every, a.eval_episodes, threads=a.threads,
-                              out=a.out, workers=a.workers, executor=a.executor, env=a.env)
+                              out=a.out, workers=a.workers, executor=a.executor, env=a.env, variant=a.variant,
+                              extra=extra)
         print(json.dumps([{k: v for k, v in r.items() if k not in ("provenance", "config")} for r in records]))
         return
     print(json.dumps({k: v for k, v in res.items() if k not in ("provenance", "config")}))

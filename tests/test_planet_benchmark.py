@@ -43,7 +43,8 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
                            str(tmp_path)], env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads((tmp_path / "planet_swingup_s0.json").read_text())
-    assert KEYS <= set(res) and set(res) - KEYS == {"train_command"}
+    assert KEYS <= set(res) and set(res) - KEYS == {"train_command", "variant", "size"}
+    assert res["variant"] is None and res["size"] == "debug"
     run = Path(res["run_dir"])
     assert run == tmp_path / "runs" / "planet_swingup_sweep_s0" / "dmc_cartpole-swingup" / "default" / "seed-0"
     assert json.loads((run / RECORD).read_text())["state"] == "done"
@@ -66,10 +67,19 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
     assert claim1.planet_models(runs, 1, early_steps=400) == ((runs / "planet_swingup_s1_at400", None),
                                                              (runs / "planet_swingup_s1", None))
 
-    # --report reads the result file as it read the old ones
+    # a run trained by hand, written as a variant's result file: --report shows it beside the preset's row
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--from-run", str(run), "--task", "swingup", "--seeds", "0",
+                           "--variant", "byhand", "--results", str(tmp_path)], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    hand = json.loads((tmp_path / "planet_swingup_byhand_s0.json").read_text())
+    assert hand["variant"] == "byhand" and hand["curve"] == res["curve"] and hand["wall_s"] is None
+
+    # --report reads the result files as it read the old ones, the preset's row first
     bench = _module("planet_benchmark", SCRIPT)
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
     bench.report()
     table = capsys.readouterr().out
-    assert f"| swingup | 1 | 1200 | {res['final_eval_return']:.0f} ± 0 |" in table
+    row = f"| swingup | debug | 1 | 1200 | {res['final_eval_return']:.0f} ± 0 |"
+    assert row in table and table.index(row) < table.index("| swingup | byhand | 1 | 1200 |")
     assert (tmp_path / "planet_curves.png").stat().st_size > 10_000
