@@ -7,6 +7,12 @@ settings: the model is wrapped in a ``recede.FunctionModel`` whose ``step`` coun
 "rollouts per step" is (one-step evaluations per control step) ÷ horizon, forward passes only (a gradient
 planner's backward passes come on top).
 
+``episode(..., model=agent.model, particles=P)`` plans through any other model instead (a learned one); the
+evaluations are then counted per candidate sequence (one-step rows ÷ horizon ÷ particles), so the axis means the
+same as with the exact model, and each candidate's rollout runs ``P`` times. ``trained_pets(seed, quick)`` is the
+PETS ensemble that claims 3, 5 and 7 plan with: the recipe's Pendulum-v1 agent after its usual few episodes (claim
+1's "4 episodes" model), kept on disk after a full run so the three claims use the same ensembles.
+
 Tasks (as ``benchmarks/planner_defaults.py``):
 
 - ``pendulum``: Gymnasium ``Pendulum-v1`` from hanging down (θ = π, θ̇ = 0), 200 steps, torque ±2.
@@ -43,7 +49,8 @@ PENDULUM_OPTIMUM = -299.0  # value iteration from hanging down, benchmarks/READM
 
 
 class Counted:
-    """``model`` as a ``recede.FunctionModel`` that counts the (state, action) rows ``step`` is given."""
+    """``model`` as a ``recede.FunctionModel`` that counts the (state, action) rows ``step`` is given (particles
+    included: ``[B, N, P]`` rows per imagined step)."""
 
     def __init__(self, model: Any):
         self.calls = 0
@@ -53,7 +60,8 @@ class Counted:
             return model.step(state, action)
 
         self.model = recede.FunctionModel(step=step, reward=model.reward, encode=model.encode,
-                                          terminated=getattr(model, "terminated", None))
+                                          terminated=getattr(model, "terminated", None),
+                                          uncertainty=getattr(model, "uncertainty", None))
 
 
 def exact_model(task: str) -> Any:
@@ -61,13 +69,22 @@ def exact_model(task: str) -> Any:
 
 
 def episode(task: str, planner: Any, *, seed: int, steps: int | None = None, terminal_value: Any = False,
-            warm_start: bool = True, discount: float = 1.0, replan_every: int = 1) -> dict:
-    """One closed-loop episode; ``terminal_value`` is ``MPC``'s (``False``: none, or a callable ``V(s_H)``)."""
-    counted = Counted(exact_model(task))
+            warm_start: bool = True, discount: float = 1.0, replan_every: int = 1, model: Any = None,
+            particles: int = 1) -> dict:
+    """One closed-loop episode; ``terminal_value`` is ``MPC``'s (``False``: none, or a callable ``V(s_H)``).
+
+    ``model``: plan through it instead of the task's exact model (its imagination noise reseeded from ``seed``
+    first, where it has any), with ``particles`` rollouts per candidate; ``rollouts_per_step`` counts candidates.
+    """
+    if model is None:
+        model = exact_model(task)
+    elif hasattr(model, "reseed"):
+        model.reseed(seed)
+    counted = Counted(model)
     mpc = recede.MPC(counted.model, planner, discount=discount, terminal_value=terminal_value,
-                     warm_start=warm_start, replan_every=replan_every)
+                     warm_start=warm_start, replan_every=replan_every, particles=particles)
     out = closed_loop(mpc, task, seed=seed, steps=steps)
-    out["rollouts_per_step"] = counted.calls / out["steps"] / planner.horizon
+    out["rollouts_per_step"] = counted.calls / out["steps"] / planner.horizon / particles
     return out
 
 
@@ -79,7 +96,7 @@ def closed_loop(mpc: Any, task: str, *, seed: int, steps: int | None = None) -> 
     if task == "pendulum":
         env.unwrapped.state = np.array([math.pi, 0.0])
         obs = np.array([-1.0, 0.0, 0.0], dtype=np.float32)
-    total, actions, predicted, t0 = 0.0, [], None, time.perf_counter()
+    total, actions, predicted, t0, cpu0 = 0.0, [], None, time.perf_counter(), time.process_time()
     for _ in range(steps or TASKS[task]["steps"]):
         result = mpc.plan(np.asarray(obs, dtype=np.float32))
         predicted = float(result.predicted_return[0]) if predicted is None else predicted
@@ -91,7 +108,59 @@ def closed_loop(mpc: Any, task: str, *, seed: int, steps: int | None = None) -> 
             break
     env.close()
     return {"return": total, "actions": actions, "steps": len(actions), "first_predicted_return": predicted,
-            "wall_s_shared_machine": time.perf_counter() - t0}
+            "wall_s_shared_machine": time.perf_counter() - t0, "cpu_s": time.process_time() - cpu0}
+
+
+PETS_RUNS = HERE.parent / "results" / "runs"  # git-ignored: the trained ensembles of full runs
+PETS_EPISODES = 4  # 1 random + 3 of PETS: the recipe's usual few, enough to swing up (claim 1's "4 episodes")
+
+
+def pets_agent(seed: int, quick: bool) -> Any:
+    """The PETS recipe's Pendulum-v1 agent, untrained: its ``default`` preset (5 members of 3 × 128, TS-∞, 5
+    particles, the known reward; iCEM H 20, 200 × 3), or a smoke-sized fit and planner with ``quick``."""
+    from recede.algos import PETS, pets_preset
+
+    overrides = dict(seed=seed, max_epochs=3, samples=40, planner_elites=4) if quick else dict(seed=seed)
+    return PETS(config=pets_preset("Pendulum-v1", "default", **overrides))
+
+
+def trained_pets(seed: int, quick: bool, episodes: int = PETS_EPISODES) -> tuple[Any, dict]:
+    """``(agent, record)``: :func:`pets_agent` trained by the recipe for ``episodes`` episodes (``quick``: 2), then
+    fitted on all of them; its ensemble's parameters frozen (planning differentiates only the actions).
+
+    A full run keeps the agent in ``results/runs/claims_pets_pendulum_s<seed>_<episodes>ep`` and loads it from
+    there next time if its config is the same (delete the folder to retrain), so claims 3, 5 and 7 plan with the
+    same ensembles; run one script first, so the others do not train them again side by side. ``record``: the
+    training episodes' returns, the last fit, where it was kept and whether it was loaded."""
+    from recede.algos import PETS
+
+    episodes = 2 if quick else episodes
+    agent = pets_agent(seed, quick)
+    where = None if quick else PETS_RUNS / f"claims_pets_pendulum_s{seed}_{episodes}ep"
+    info = where / "claims_record.json" if where is not None else None
+    if info is not None and info.is_file() and json.loads(info.read_text())["config"] == agent.config.to_dict():
+        agent.close()
+        agent = PETS.load(where)
+        record = {**json.loads(info.read_text()), "loaded_from": str(where)}
+    else:
+        t0 = time.process_time()
+        agent.learn(episodes)
+        fit = agent.fit_model()
+        record = {"config": agent.config.to_dict(), "episodes": episodes, "env_steps": agent.env_steps,
+                  "training_returns": [float(r["ret"]) for r in agent.metrics], "last_fit": fit,
+                  "train_cpu_s": time.process_time() - t0}
+        if where is not None:
+            agent.save(where)
+            tmp = info.with_name(info.name + f".tmp{os.getpid()}")
+            tmp.write_text(json.dumps(record, indent=1) + "\n")
+            os.replace(tmp, info)
+            record["kept_in"] = str(where)
+    agent.model.requires_grad_(False)
+    print(f"PETS seed {seed}: {episodes} episodes (returns "
+          + ", ".join(f"{r:.0f}" for r in record["training_returns"])
+          + f"), held-out MSE {record['last_fit']['holdout_mse']:.2e}"
+          + (f"; loaded from {where}" if "loaded_from" in record else ""), flush=True)
+    return agent, record
 
 
 def smoothness(actions: list[float], *, cutoff: float = 0.25) -> dict:
@@ -110,6 +179,32 @@ def parser(doc: str) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smoke run in seconds (writes claimN_quick.*)")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     return p
+
+
+def add_parts(p: argparse.ArgumentParser, parts: tuple[str, ...]) -> None:
+    """``--parts``: which halves to run; the JSON keeps the others from the previous run (:func:`previous`)."""
+    p.add_argument("--parts", nargs="+", choices=parts, default=list(parts),
+                   help="parts to run (default: all); the others are kept from the previous results file")
+
+
+def previous(name: str, args: argparse.Namespace) -> dict:
+    """The last results of ``name`` (``results/claims/<name>[_quick].json``; ``{}`` if none)."""
+    path = RESULTS / f"{name}{'_quick' if args.quick else ''}.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def kept(old: dict, keys: tuple[str, ...], part: str = "exact") -> dict:
+    """Part ``part`` of the previous results ``old`` (its ``keys``), with the run that made it as ``<part>_run``
+    (``command`` and ``seeds``; a file of the scripts' first version lacks it: its top-level ones)."""
+    out = {k: old[k] for k in keys if k in old}
+    if out:
+        out[f"{part}_run"] = old.get(f"{part}_run") or {"command": old.get("command"), "seeds": old.get("seeds")}
+    return out
+
+
+def this_run(args: argparse.Namespace) -> dict:
+    """The command and seeds of this run (each part records its own: parts of one file may come from several)."""
+    return {"command": command(), "seeds": args.seeds}
 
 
 def start(args: argparse.Namespace) -> None:

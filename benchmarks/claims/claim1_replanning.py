@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from _plot import figure
-from _run import HERE, RESULTS, closed_loop, episode, parser, publish, start, write
+from _run import HERE, RESULTS, add_parts, closed_loop, episode, parser, pets_agent, publish, start, write
 
 import recede
 
@@ -53,12 +53,9 @@ def exact_part(seeds: list[int], quick: bool, steps: int) -> dict:
 
 
 def pets_part(seeds: list[int], quick: bool, steps: int) -> dict:
-    from recede.algos import PETS, pets_preset
-
     out = {"k": ks(20), "models": {"1 episode (random)": [], "4 episodes": []}}
     for seed in seeds:
-        overrides = dict(seed=seed, max_epochs=3, samples=40, planner_elites=4) if quick else dict(seed=seed)
-        agent = PETS(config=pets_preset("Pendulum-v1", "default", **overrides))
+        agent = pets_agent(seed, quick)
         for label, episodes in (("1 episode (random)", 1), ("4 episodes", 2 if quick else 4)):
             agent.learn(episodes)
             agent.fit_model()
@@ -123,7 +120,7 @@ def planet_models(runs: Path, seed: int, early_steps: int = 10_000
 
 def main() -> None:
     p = parser(__doc__)
-    p.add_argument("--parts", nargs="+", choices=("exact", "pets", "planet"), default=["exact", "pets", "planet"])
+    add_parts(p, ("exact", "pets", "planet"))
     p.add_argument("--planet-runs", type=Path, default=PLANET_RUNS, help="where benchmarks/planet.py's runs are")
     p.add_argument("--planet-episodes", type=int, default=2, help="evaluation episodes per PlaNet point")
     args = p.parse_args()

@@ -1,7 +1,8 @@
 """Claim 7: MPPI's reward-weighted average gives smoother actions than CEM's hard elite cut (issue 16).
 
-    python benchmarks/claims/claim7_smoothness.py              # full: seeds 0 1 2
-    python benchmarks/claims/claim7_smoothness.py --quick      # smoke run (seconds)
+    python benchmarks/claims/claim7_smoothness.py                  # full: both parts, seeds 0 1 2
+    python benchmarks/claims/claim7_smoothness.py --parts pets     # the PETS part alone (the exact one is kept)
+    python benchmarks/claims/claim7_smoothness.py --quick          # smoke run (seconds)
 
 Executed-action smoothness — mean ``|a_t − a_{t−1}|`` and the share of the action signal's power above
 1/4 of the Nyquist frequency — beside the return, closed loop with the exact model (``recede.MPC``):
@@ -14,6 +15,10 @@ Executed-action smoothness — mean ``|a_t − a_{t−1}|`` and the share of the
 Then the MPPI chatter of ``recede plan --plot`` on Pendulum: the same MPPI with one setting changed at a time
 (temperature λ, noise σ, iterations, samples, no warm start, a warm start smoothed along the horizon),
 measured after the swing-up (the last 100 steps: mean ``|Δa|`` and the std of ``a``).
+
+The ``pets`` part: the same three Pendulum planners (same settings, 200 steps from hanging down) through a learned
+model, the PETS recipe's ensemble after its usual 4 episodes (TS-∞, 5 particles, the known reward;
+``_run.trained_pets``), on the real env. ``--parts`` runs some parts and keeps the others from the previous JSON.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import dataclasses
 import numpy as np
 import torch
 from _plot import figure
-from _run import episode, parser, publish, smoothness, start, write
+from _run import add_parts, episode, kept, parser, previous, publish, smoothness, start, this_run, trained_pets, write
 
 import recede
 
@@ -76,27 +81,39 @@ def mppi_variant(label: str, seed: int, quick: bool, steps: int) -> dict:
             "tail_action_std": float(tail.std()), **smoothness(r["actions"])}
 
 
-def main() -> None:
-    args = parser(__doc__).parse_args()
-    start(args)
+EXACT_KEYS = ("steps", "budget", "cutoff", "planners", "mppi_variants", "traces_first_seed")
+
+
+def compare(task: str, seeds: list[int], quick: bool, steps: int, *, models: dict | None = None,
+            particles: int = 1) -> tuple[dict, dict]:
+    """CEM, iCEM and MPPI closed loop on ``task`` (``models``: seed -> the model to plan through, else the exact
+    one): ``({planner: returns, smoothness per seed}, {planner: the first seed's executed actions})``."""
+    out, traces = {}, {}
+    for seed in seeds:
+        for name, p in planners(task, seed, quick).items():
+            r = episode(task, p, seed=seed, steps=steps, model=None if models is None else models[seed],
+                        particles=particles)
+            e = out.setdefault(name, {"returns": [], "mean_abs_change": [], "high_freq_share": []})
+            e["returns"].append(r["return"])
+            for k, v in smoothness(r["actions"]).items():
+                e[k].append(v)
+            e["rollouts_per_step"] = r["rollouts_per_step"]
+            e.setdefault("cpu_s", []).append(r["cpu_s"])
+            if seed == seeds[0]:
+                traces[name] = r["actions"]
+    for name, e in out.items():
+        print(f"{task:17s} {'PETS' if models else 'exact'} {name:5s} return {np.mean(e['returns']):7.1f}  mean|Δa| "
+              f"{np.mean(e['mean_abs_change']):.3f}  power above Nyquist/4 {np.mean(e['high_freq_share']):.3f}",
+              flush=True)
+    return out, traces
+
+
+def exact_part(args) -> dict:
     steps = {"pendulum": 20 if args.quick else 200, "cartpole-swingup": 10 if args.quick else 300}
-    compare, traces = {}, {}
+    results, traces = {}, {}
     for task in steps:
-        compare[task] = {}
-        for seed in args.seeds:
-            for name, p in planners(task, seed, args.quick).items():
-                r = episode(task, p, seed=seed, steps=steps[task])
-                e = compare[task].setdefault(name, {"returns": [], "mean_abs_change": [], "high_freq_share": []})
-                e["returns"].append(r["return"])
-                for k, v in smoothness(r["actions"]).items():
-                    e[k].append(v)
-                e["rollouts_per_step"] = r["rollouts_per_step"]
-                if seed == args.seeds[0]:
-                    traces[f"{task} {name}"] = r["actions"]
-        for name, e in compare[task].items():
-            print(f"{task:17s} {name:5s} return {np.mean(e['returns']):7.1f}  mean|Δa| "
-                  f"{np.mean(e['mean_abs_change']):.3f}  power above Nyquist/4 {np.mean(e['high_freq_share']):.3f}",
-                  flush=True)
+        results[task], by_name = compare(task, args.seeds, args.quick, steps[task])
+        traces.update({f"{task} {n}": a for n, a in by_name.items()})
     variants = {}
     for label in list(MPPI_VARIANTS)[:: 4 if args.quick else 1]:
         rs = [mppi_variant(label, s, args.quick, steps["pendulum"]) for s in args.seeds]
@@ -107,20 +124,71 @@ def main() -> None:
     budget = ("exact model, closed loop; Pendulum 200 steps H 20, CEM 1000×5, iCEM 1000×4 (decaying), MPPI 1000×1; "
               f"swing-up {steps['cartpole-swingup']} steps H 50, ≈1000 rollouts/step; seeds {args.seeds}; "
               "high-frequency share: power above Nyquist/4")
-    png = write("claim7", args, {"steps": steps, "budget": budget, "cutoff": "1/4 of the Nyquist frequency",
-                                 "planners": compare, "mppi_variants": variants, "traces_first_seed": traces,
-                                 "todo": ["the same with a PETS ensemble (learned model)"]})
-    panels = [{"title": f"{task}: executed action, seed {args.seeds[0]}", "xlabel": "step", "ylabel": "action",
-               "series": {n: (np.arange(len(a)), [a]) for n in ("CEM", "iCEM", "MPPI")
-                          for a in [traces[f"{task} {n}"]]}} for task in steps]
-    lam = ["λ 0.1", "default (λ 1, σ 1, 1 it., 1000)", "λ 10", "λ 100"]
-    sig = ["σ 0.25", "σ 0.5", "default (λ 1, σ 1, 1 it., 1000)"]
-    tail = {k: variants.get(k, {}).get("tail_mean_abs_change", [np.nan] * len(args.seeds)) for k in MPPI_VARIANTS}
-    panels.append({"title": "Pendulum MPPI after swing-up (last 100 steps)", "xlabel": "temperature λ (σ 1) / "
-                   "noise σ (λ 1)", "ylabel": "mean |a_t − a_{t−1}|", "logx": True,
-                   "series": {"vs λ": ([0.1, 1, 10, 100], np.array([tail[k] for k in lam]).T),
-                              "vs σ": ([0.25, 0.5, 1.0], np.array([tail[k] for k in sig]).T)}})
-    figure(png, panels, caption=budget)
+    return {"steps": steps, "budget": budget, "cutoff": "1/4 of the Nyquist frequency", "planners": results,
+            "mppi_variants": variants, "traces_first_seed": traces, "exact_run": this_run(args)}
+
+
+def pets_part(args) -> dict:
+    steps = 20 if args.quick else 200
+    agents, records = {}, []
+    for seed in args.seeds:
+        agents[seed], record = trained_pets(seed, args.quick)
+        records.append(record)
+    particles = agents[args.seeds[0]].config.particles
+    results, traces = compare("pendulum", args.seeds, args.quick, steps, particles=particles,
+                              models={seed: a.model for seed, a in agents.items()})
+    for a in agents.values():
+        a.close()
+    return {"steps": steps, "particles": particles, "planners": results, "traces_first_seed": traces,
+            "models": records, "run": this_run(args)}
+
+
+def main() -> None:
+    p = parser(__doc__)
+    add_parts(p, ("exact", "pets"))
+    args = p.parse_args()
+    start(args)
+    old = previous("claim7", args)
+    data = exact_part(args) if "exact" in args.parts else kept(old, EXACT_KEYS)
+    pets = pets_part(args) if "pets" in args.parts else old.get("pets")
+    caption = data.get("budget", "")  # the exact part's; the PETS part's is added
+    if pets:
+        caption += (f"; PETS: Pendulum {pets['steps']} steps through the recipe's ensemble after "
+                   f"{pets['models'][0]['episodes']} episodes (TS-∞, {pets['particles']} particles), the same "
+                   f"planners, seeds {pets['run']['seeds']}")
+    todo = ["a learned model on the cartpole swing-up (PETS's swing-up ensemble, H 50): only Pendulum has one",
+            "the MPPI settings sweep (λ, σ, warm start) through the PETS ensemble"]
+    if not pets:
+        todo.insert(0, "the same with a PETS ensemble (learned model): --parts pets")
+    png = write("claim7", args, {**data, "caption": caption, **({"pets": pets} if pets else {}), "todo": todo})
+    names = ("CEM", "iCEM", "MPPI")
+    panels = []
+    traces = {**data.get("traces_first_seed", {}),
+              **{f"pendulum, PETS {n}": a for n, a in (pets or {}).get("traces_first_seed", {}).items()}}
+    for task in [*data.get("steps", {}), *(["pendulum, PETS"] if pets else [])]:
+        first = (pets["run"] if task.endswith("PETS") else data["exact_run"])["seeds"][0]
+        panels.append({"title": f"{task}: executed action, seed {first}", "xlabel": "step", "ylabel": "action",
+                       "series": {n: (np.arange(len(traces[f"{task} {n}"])), [traces[f"{task} {n}"]])
+                                  for n in names}})
+    variants = data.get("mppi_variants", {})
+    if variants:
+        n_seeds = len(next(iter(variants.values()))["return"])
+        lam = ["λ 0.1", "default (λ 1, σ 1, 1 it., 1000)", "λ 10", "λ 100"]
+        sig = ["σ 0.25", "σ 0.5", "default (λ 1, σ 1, 1 it., 1000)"]
+        tail = {k: variants.get(k, {}).get("tail_mean_abs_change", [np.nan] * n_seeds) for k in MPPI_VARIANTS}
+        panels.append({"title": "Pendulum MPPI after swing-up (last 100 steps)", "xlabel": "temperature λ (σ 1) / "
+                       "noise σ (λ 1)", "ylabel": "mean |a_t − a_{t−1}|", "logx": True,
+                       "series": {"vs λ": ([0.1, 1, 10, 100], np.array([tail[k] for k in lam]).T),
+                                  "vs σ": ([0.25, 0.5, 1.0], np.array([tail[k] for k in sig]).T)}})
+    pendulum = {"exact model": data.get("planners", {}).get("pendulum"), "PETS": (pets or {}).get("planners")}
+    pendulum = {label: r for label, r in pendulum.items() if r}
+    for key, ylabel in (("mean_abs_change", "mean |a_t − a_{t−1}|"),
+                        ("high_freq_share", "power share above Nyquist/4")):
+        panels.append({"title": f"Pendulum: {ylabel} by planner", "xlabel": "planner", "ylabel": ylabel,
+                       "xticks": list(names), "styles": {label: "" for label in pendulum},
+                       "series": {label: (list(range(len(names))), np.array([r[n][key] for n in names]).T)
+                                  for label, r in pendulum.items()}})
+    figure(png, panels, caption=caption)
     publish(png, args)
 
 
