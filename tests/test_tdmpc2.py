@@ -231,6 +231,39 @@ def test_evaluate_is_reproducible_and_explore_adds_the_training_noise():
     assert noisy != quiet
 
 
+def test_acting_with_the_policy_prior_alone_is_its_noise_free_mean_and_leaves_planning_as_it_was():
+    agent = _debug_agent()
+    agent.learn()
+    m = agent.model
+    obs, _ = agent.make_env().reset(seed=4)
+    z = m.encode(torch.as_tensor(obs, dtype=torch.float32))
+    rng = torch.random.get_rng_state()
+    prior = agent.act(obs, plan=False)
+    assert torch.equal(torch.random.get_rng_state(), rng)  # the mean draws no noise from any generator
+    torch.testing.assert_close(torch.as_tensor(prior), m.pi(z, torch.Generator().manual_seed(0))[0])
+    np.testing.assert_array_equal(prior, agent.act(obs, plan=False))  # no state: the same action again
+    batch = np.stack([obs, obs + 0.1])
+    both = agent.act(batch, plan=False)
+    assert both.shape == (2, 1) and both.dtype == np.float32 and np.abs(both).max() <= 1
+    np.testing.assert_allclose(both[0], prior, rtol=1e-6)
+    # the prior does not touch the search: planning after it gives the plan made without it
+    agent.reset(7)
+    planned = agent.act(obs)
+    agent.reset(7)
+    agent.act(obs, plan=False)
+    np.testing.assert_array_equal(agent.act(obs), planned)
+    assert not np.array_equal(planned, prior)
+    # explore: a sample of the prior (its own std), reproducible from reset's seed
+    agent.reset(3)
+    sampled = agent.act(obs, plan=False, explore=True)
+    agent.reset(3)
+    np.testing.assert_array_equal(agent.act(obs, plan=False, explore=True), sampled)
+    assert not np.array_equal(sampled, prior)
+    # evaluate passes it on: noise-free episodes of the prior, reproducible, not those of the planner
+    alone = agent.evaluate(2, plan=False)
+    assert agent.evaluate(2, plan=False) == alone and alone != agent.evaluate(2)
+
+
 def test_same_seed_same_training():
     a, b = _debug_agent(steps=50), _debug_agent(steps=50)
     ra, rb = a.learn(), b.learn()

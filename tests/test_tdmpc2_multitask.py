@@ -301,6 +301,28 @@ def test_multitask_save_load_plans_the_same_and_a_task_agent_acts_in_its_own_siz
         assert mine.evaluate(1, seed=3) == agent.evaluate(1, seed=3, task=name)
 
 
+def test_the_policy_prior_of_a_task_acts_in_its_own_dims_with_its_mask_and_embedding():
+    agent = mt_agent(MIXED)
+    agent.learn()
+    obs = np.linspace(-1, 1, 6, dtype=np.float32)  # a reacher-sized observation; cartpole's is its first 4
+    for name, o_dim, a_dim in (("cartpole-balance", 4, 1), ("dmc:reacher-easy", 6, 2)):
+        padded = agent.act(obs[:o_dim], plan=False, task=name)
+        assert padded.shape == (2,) and np.all(padded[a_dim:] == 0)  # the mask: padded dims exactly 0
+        i = agent.tasks.index(name)
+        z = agent.model.encode(torch.as_tensor(np.pad(obs[:o_dim], (0, 6 - o_dim))), i)
+        torch.testing.assert_close(torch.as_tensor(padded), agent.model.pi(z, None, i)[0])
+        own = agent.for_task(name).act(obs[:o_dim], plan=False)
+        assert own.shape == (a_dim,)
+        np.testing.assert_array_equal(own, padded[:a_dim])
+        sampled = agent.act(obs[:o_dim], plan=False, explore=True, task=name)
+        assert np.all(sampled[a_dim:] == 0) and not np.array_equal(sampled, padded)
+    # the two tasks' priors differ on the same (padded) observation: each sees its own embedding
+    a, b = (agent.act(obs[:4], plan=False, task=t)[:1] for t in ("cartpole-balance", "dmc:reacher-easy"))
+    assert not np.array_equal(a, b)
+    assert agent.for_task("cartpole-balance").evaluate(1, seed=2, plan=False) == \
+        agent.evaluate(1, seed=2, task="cartpole-balance", plan=False)
+
+
 @pytest.mark.parametrize("ablation", [dict(action_mask=False), dict(task_dim=0)])
 def test_ablations_train(ablation):
     agent = mt_agent(MIXED, steps=80, **ablation)

@@ -327,14 +327,20 @@ class TDMPC2Model(WorldModel):
         """A sample ``[..., A]`` in ``[-1, 1]`` from the policy prior (the planner's proposals)."""
         return self.pi(state, generator, task)[1]
 
-    def value(self, state: torch.Tensor, task: int | str | torch.Tensor | None = None  # type: ignore[override]
-              ) -> torch.Tensor:
-        """``V(z) = mean_q Q_q(z, tanh μ(z))`` ``[...]`` over the first ``value_heads`` heads: the bootstrap."""
+    def policy_mean(self, state: torch.Tensor, task: int | str | torch.Tensor | None = None) -> torch.Tensor:
+        """The policy prior's mean action ``tanh μ(z)`` ``[..., A]`` (masked: a padded dim is exactly 0), as
+        :meth:`pi`'s first output but drawing no noise (no generator, global or given, is advanced)."""
         t = self._task(task)
         mu = self._pi(self._cat(state, t)).chunk(2, dim=-1)[0]
         if self._action_masks is not None:
             mu = mu * self._action_masks[t].to(mu.dtype)
-        return self.q_values(state, torch.tanh(mu), heads=self.config.value_heads, task=t).mean(0)
+        return torch.tanh(mu)
+
+    def value(self, state: torch.Tensor, task: int | str | torch.Tensor | None = None  # type: ignore[override]
+              ) -> torch.Tensor:
+        """``V(z) = mean_q Q_q(z, tanh μ(z))`` ``[...]`` over the first ``value_heads`` heads: the bootstrap."""
+        t = self._task(task)
+        return self.q_values(state, self.policy_mean(state, t), heads=self.config.value_heads, task=t).mean(0)
 
     def termination_logits(self, state: torch.Tensor, task: int | str | torch.Tensor | None = None) -> torch.Tensor:
         """``z [..., L]`` -> the logit ``[...]`` that ``z`` is terminal (``episodic`` models only)."""
@@ -413,6 +419,9 @@ class TDMPC2TaskModel(WorldModel):
     def pi(self, state: torch.Tensor, generator: torch.Generator | None = None
            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         return self.model.pi(state, generator, self.task)
+
+    def policy_mean(self, state: torch.Tensor) -> torch.Tensor:
+        return self.model.policy_mean(state, self.task)
 
     def q_values(self, state: torch.Tensor, action: torch.Tensor, **kwargs: Any) -> torch.Tensor:
         return self.model.q_values(state, action, task=self.task, **kwargs)

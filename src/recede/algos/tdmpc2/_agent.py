@@ -30,7 +30,9 @@ run is the one-task case of the same code, with the same numbers as before multi
 The recipe acts with MPPI's weighted mean (``execute="mean"``) plus ``std``-scaled exploration noise while
 training; ``execute="sample"`` acts as TD-MPC2 does, with one elite drawn by its weight (the warm start is the
 weighted mean either way). The mean is the default, the setting the ``small`` preset's results were measured
-with (see ``execute``).
+with (see ``execute``). ``act(obs, plan=False)`` and ``evaluate(n, plan=False)`` act with the policy prior alone
+(its mean, no search): the amortised policy that the update trains, against which the planning is measured
+(``benchmarks/claims/claim6_planning_vs_policy.py``).
 """
 
 from __future__ import annotations
@@ -247,20 +249,28 @@ class TDMPC2(StepBudgetAgent):
         return _make_env(self.tasks[index], r[index] if isinstance(r, (list, tuple)) else r, **kwargs)
 
     @torch.no_grad()
-    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False,
+    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False, plan: bool = True,
             task: int | str | None = None) -> np.ndarray:
         """The MPC action ``[A]`` for one observation ``[S]``, ``[B, A]`` for a batch ``[B, S]`` (the warm start
         carries over between calls); ``explore``: plus the planner's std times Gaussian noise.
         ``action_mask`` is for discrete tasks and is ignored.
 
+        ``plan=False`` acts with the policy prior alone, the amortised policy that TD-MPC2 trains beside its model:
+        the prior's mean ``tanh μ(z)`` at the encoded observation, one pass of the encoder and the policy, no search
+        (``explore``: a sample of the prior, with the prior's own std, instead). It neither reads nor moves the
+        planner's warm start, so an episode should act one way throughout (``evaluate(..., plan=False)``).
+
         A multi-task agent plans for ``task`` (required): observations shorter than the model's are zero-padded,
-        and the action has the model's size ``A``, its padded dims 0 (``for_task(task).act`` returns the task's own)."""
+        and the action has the model's size ``A``, its padded dims 0 (``for_task(task).act`` returns the task's own);
+        the prior is the task's (its embedding and action mask)."""
         i = self._task_index(task)
-        planner = self.planners[i]
-        planner.std_min = self.std_floor()
         x = np.asarray(obs, dtype=np.float32)
         if x.shape[-1] < self.obs_dim:
             x = np.concatenate([x, np.zeros((*x.shape[:-1], self.obs_dim - x.shape[-1]), np.float32)], axis=-1)
+        if not plan:
+            return self._prior_action(x, i, explore)
+        planner = self.planners[i]
+        planner.std_min = self.std_floor()
         result = self.mpcs[i].plan(x)
         self.nonfinite += int(result.nonfinite.sum())
         single = x.ndim == 1
@@ -271,9 +281,16 @@ class TDMPC2(StepBudgetAgent):
             action = (action + std * noise).clamp(-1, 1)
         return action.cpu().numpy().astype(np.float32)
 
+    def _prior_action(self, x: np.ndarray, task: int, explore: bool) -> np.ndarray:
+        """The policy prior's action for (padded) observations ``x [S]`` / ``[B, S]`` in task ``task``."""
+        model = self.mpcs[task].model  # the task's view of a multi-task model (embedding, action mask)
+        z = model.encode(torch.as_tensor(x, device=self.device))
+        action = model.pi(z, self._noise)[1] if explore else model.policy_mean(z)
+        return action.cpu().numpy().astype(np.float32)
+
     def evaluate(self, episodes: int = 5, *, task: int | str | None = None, **kwargs: Any) -> Any:
         """:meth:`Agent.evaluate <recede.algos.Agent.evaluate>`; a multi-task agent evaluates one ``task``
-        (required) in its own sizes."""
+        (required) in its own sizes. ``plan=False`` evaluates the policy prior alone (see :meth:`act`)."""
         i = self._task_index(task)
         if len(self.tasks) == 1:
             return super().evaluate(episodes, **kwargs)
@@ -504,9 +521,10 @@ class TDMPC2Task(Agent):
     def reset(self, seed: int | None = None) -> None:
         self.agent.reset(seed, task=self.task)
 
-    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False) -> np.ndarray:
-        """The action ``[A_task]`` (``[B, A_task]``) for the task's observation ``[S_task]`` (``[B, S_task]``)."""
-        action = self.agent.act(obs, explore=explore, task=self.task)
+    def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False, plan: bool = True) -> np.ndarray:
+        """The action ``[A_task]`` (``[B, A_task]``) for the task's observation ``[S_task]`` (``[B, S_task]``);
+        ``plan=False``: the task's policy prior alone (:meth:`TDMPC2.act`)."""
+        action = self.agent.act(obs, explore=explore, plan=plan, task=self.task)
         return action[..., : self.agent.action_dims[self.task]]
 
     def save(self, path: str | os.PathLike) -> Path:
