@@ -13,14 +13,18 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = {"claim2": "claim2_horizon_value.py", "claim3": "claim3_gradient_vs_sampling.py",
-           "claim5": "claim5_sample_efficiency.py", "claim7": "claim7_smoothness.py"}
+           "claim5": "claim5_sample_efficiency.py", "claim6": "claim6_planning_vs_policy.py",
+           "claim7": "claim7_smoothness.py"}
 # claim 2's quick mode took 19 s on the loaded 2-core machine, the others 28-33 s each (about 6 s of CPU each):
-# together past the 60 s a default run may spend, so those three run with -m slow.
-SLOW = {"claim3", "claim5", "claim7"}
+# together past the 60 s a default run may spend, so those run with -m slow.
+SLOW = {"claim3", "claim5", "claim6", "claim7"}
+# their TD-MPC2 part trains on dm_control reacher-easy
+DMC = {"claim2", "claim6"}
 
 
 def _numbers(x):
@@ -37,6 +41,8 @@ def _numbers(x):
 @pytest.mark.parametrize("claim", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW else c
                                    for c in sorted(SCRIPTS)])
 def test_quick_mode_writes_results(claim, tmp_path):
+    if claim in DMC:
+        pytest.importorskip("dm_control")
     env = dict(os.environ, RECEDE_CLAIMS_RESULTS=str(tmp_path), PYTHONPATH=str(ROOT / "src"), MPLBACKEND="Agg")
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "claims" / SCRIPTS[claim]), "--quick",
                            "--seeds", "0"], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
@@ -45,8 +51,94 @@ def test_quick_mode_writes_results(claim, tmp_path):
     assert data["quick"] is True and data["seeds"] == [0]
     assert data["command"].startswith(f"python benchmarks/claims/{SCRIPTS[claim]}")
     assert data["provenance"]["versions"]["torch"]
-    assert data["todo"], "the learned-model parts are listed as TODO"
+    assert isinstance(data["todo"], list), "what is left to build is listed (the learned-model parts)"
     values = list(_numbers({k: v for k, v in data.items() if k != "provenance"}))
     assert values and all(math.isfinite(v) for v in values if not math.isnan(v))
     assert (tmp_path / f"{claim}_quick.png").stat().st_size > 10_000
     assert "regenerate with" in proc.stdout
+
+
+# ---------------------------------------------------------------------------------------------- the TD-MPC2 parts
+@pytest.fixture
+def claims(monkeypatch, tmp_path):
+    """benchmarks/claims/ importable, its results in ``tmp_path``."""
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks" / "claims"))
+    monkeypatch.setenv("RECEDE_CLAIMS_RESULTS", str(tmp_path))
+    import _run
+
+    monkeypatch.setattr(_run, "RESULTS", tmp_path)
+    return tmp_path
+
+
+def _recording(act, into: list):
+    def recorded(obs, **kwargs):
+        action = act(obs, **kwargs)
+        into.append(np.array(action))
+        return action
+
+    return recorded
+
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_tdmpc2_parts_evaluate_the_agent_as_it_acts(claims, monkeypatch):
+    """Claim 2's MPC at the agent's own horizon with the Q bootstrap, and claim 6's prior alone, play the episodes
+    that ``agent.evaluate`` plays (same starts, same actions); without the bootstrap the actions differ."""
+    import _tdmpc2
+    from claim2_horizon_value import tdmpc2_mpc
+
+    from recede.algos import TDMPC2, tdmpc2_preset
+
+    env = "MountainCarContinuous-v0"  # actions in [-1, 1], a reward that depends on them, no dm_control
+    agent = TDMPC2(env, config=tdmpc2_preset(env, "debug", steps=90, seed_steps=40, max_episode_steps=30))
+    agent.learn()
+    seed, kw = _tdmpc2.EVAL_SEED, dict(count=2, max_steps=15)
+    for plan in (True, False):
+        ours, theirs = [], []
+        if plan:
+            mpc, reset = tdmpc2_mpc(agent, agent.config.horizon, True)
+            got = _tdmpc2.evaluate_episodes(agent, _recording(mpc.act, ours), reset, **kw)
+        else:
+            got = _tdmpc2.evaluate_episodes(agent, _recording(lambda o: agent.act(o, plan=False), ours), agent.reset,
+                                            **kw)
+        with monkeypatch.context() as m:
+            m.setattr(agent, "act", _recording(agent.act, theirs))
+            want = agent.evaluate(2, seed=seed, max_steps=15, plan=plan)
+        assert got["returns"] == list(want.returns) and got["ms_per_action"] > 0
+        assert len(ours) == len(theirs) == 30
+        np.testing.assert_array_equal(np.stack(ours), np.stack(theirs))
+        if plan:
+            planned = ours
+        else:
+            assert not np.array_equal(np.stack(ours), np.stack(planned))
+    no_value = []
+    mpc, reset = tdmpc2_mpc(agent, agent.config.horizon, False)
+    _tdmpc2.evaluate_episodes(agent, _recording(mpc.act, no_value), reset, **kw)
+    assert not np.array_equal(np.stack(no_value), np.stack(planned))
+    assert tdmpc2_mpc(agent, 7, True)[0].planner.horizon == 7
+
+
+def test_a_run_of_some_parts_keeps_the_others_and_seeds_of_the_same_settings_add_up(claims):
+    import argparse
+    import json
+
+    from _tdmpc2 import merged_parts
+
+    def seed(tag: str) -> dict:
+        return {"tag": tag, "config": dict(env="dmc:reacher-easy", size="small", steps=20_000, action_repeat=4,
+                                           samples=512, iterations=6)}
+
+    args = argparse.Namespace(quick=True)
+    settings = {"task": "reacher", "episodes": 2}
+    old = {"parts": {"exact": {"runs": "kept"},
+                     "tdmpc2": {"settings": settings, "by_seed": {"0": seed("s0"), "2": seed("old")}}}}
+    (claims / "claim2_quick.json").write_text(json.dumps(old))
+    new = {"tdmpc2": {"settings": settings, "by_seed": {"2": seed("new"), "1": seed("s1")}}}
+    parts = merged_parts("claim2", args, new)
+    assert parts["exact"] == {"runs": "kept"}
+    tdmpc2 = parts["tdmpc2"]
+    assert {k: v["tag"] for k, v in tdmpc2["by_seed"].items()} == {"0": "s0", "1": "s1", "2": "new"}
+    assert list(tdmpc2["by_seed"]) == ["0", "1", "2"] and tdmpc2["seeds"] == [0, 1, 2]
+    assert "seeds 0, 1, 2), 2 noise-free episodes per point" in tdmpc2["budget"]
+    other = {"tdmpc2": {"settings": {**settings, "episodes": 5}, "by_seed": {"1": seed("s1")}}}
+    assert list(merged_parts("claim2", args, other)["tdmpc2"]["by_seed"]) == ["1"]  # other settings: not mixed
+    assert list(merged_parts("claim6", args, new)["tdmpc2"]["by_seed"]) == ["1", "2"]  # no earlier file

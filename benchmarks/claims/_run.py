@@ -122,6 +122,20 @@ def command() -> str:
     return "python " + shlex.join([f"benchmarks/claims/{Path(sys.argv[0]).name}", *sys.argv[1:]])
 
 
+def previous(name: str, args: argparse.Namespace) -> dict:
+    """The last ``results/claims/<name>[_quick].json`` (``{}``: none): the parts that a run of other parts keeps.
+    Read it just before :func:`write`, so that runs of the same script in parallel (other parts, other seeds)
+    lose none of each other's results."""
+    path = RESULTS / f"{name}{'_quick' if args.quick else ''}.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def stamped(part: dict, args: argparse.Namespace) -> dict:
+    """``part`` of a result file with what made it (its command, seeds and provenance), which outlive a later run
+    of the script's other parts."""
+    return {**part, "command": command(), "seeds": args.seeds, "provenance": provenance()}
+
+
 def write(name: str, args: argparse.Namespace, data: dict) -> Path:
     """``results/claims/<name>[_quick].json`` with provenance and the command that regenerates it."""
     stem = name + ("_quick" if args.quick else "")

@@ -20,12 +20,11 @@ within each plan), with the same planner for every model of a panel:
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 from _plot import figure
-from _run import HERE, RESULTS, closed_loop, episode, parser, publish, start, write
+from _run import HERE, closed_loop, episode, parser, previous, publish, start, write
 
 import recede
 
@@ -129,14 +128,14 @@ def main() -> None:
     args = p.parse_args()
     start(args)
     steps = 20 if args.quick else 200
-    previous = RESULTS / f"claim1{'_quick' if args.quick else ''}.json"
-    parts = json.loads(previous.read_text()).get("parts", {}) if previous.is_file() else {}
+    new = {}
     if "exact" in args.parts:
-        parts["exact"] = exact_part(args.seeds, args.quick, steps)
+        new["exact"] = exact_part(args.seeds, args.quick, steps)
     if "pets" in args.parts:
-        parts["pets"] = pets_part(args.seeds, args.quick, steps)
+        new["pets"] = pets_part(args.seeds, args.quick, steps)
     if "planet" in args.parts:
-        parts["planet"] = planet_part(args.seeds, args.quick, args.planet_runs, args.planet_episodes)
+        new["planet"] = planet_part(args.seeds, args.quick, args.planet_runs, args.planet_episodes)
+    parts = {**previous("claim1", args).get("parts", {}), **new}
     budget = (f"Pendulum-v1 from hanging down, {steps} steps, iCEM H 20 × 200 samples × 3 it. for the exact model "
               "and PETS (5 members, TS-∞, 5 particles); PlaNet on cartpole-swingup from pixels (runs and configs in "
               f"the JSON), CEM H 12 × 400 × 5 it., {args.planet_episodes} episodes per point; seeds "

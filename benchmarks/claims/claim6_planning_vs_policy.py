@@ -1,26 +1,39 @@
 """Claim 6: planning vs an amortised policy on the same learned model and data (Dreamer's answer) (issue 16).
 
-    python benchmarks/claims/claim6_planning_vs_policy.py            # the PlaNet runs found, seeds 0 1 2
-    python benchmarks/claims/claim6_planning_vs_policy.py --quick    # smoke run on a debug pixel pendulum
+    python benchmarks/claims/claim6_planning_vs_policy.py                  # both parts, seeds 0 1 2
+    python benchmarks/claims/claim6_planning_vs_policy.py --parts tdmpc2   # one part (the other's results are kept)
+    python benchmarks/claims/claim6_planning_vs_policy.py --quick          # smoke run (debug models)
 
-On each trained PlaNet RSSM of ``benchmarks/planet.py`` (small preset, dm_control cartpole from pixels, 50k env
-steps), a Dreamer-style actor and value (``recede.algos.planet.LatentActorCritic``: 2 × 200 ELU, imagination
-horizon 15, λ-returns with γ 0.99, λ 0.95, backpropagated through the frozen RSSM) are trained offline in
-imagination from the run's own replay (16 chunks × 32 steps of posterior starts per update). Then, on the same
-evaluation episodes: the actor's mode (one forward pass per action) against CEM planning on the same RSSM (the
-recipe's: H 12, 400 candidates × 5 iterations) — return and ms per action. The actor is also evaluated along its
-training (return vs updates): how much offline gradient training a policy needs to match online sampling.
+- ``planet``: on each trained PlaNet RSSM of ``benchmarks/planet.py`` (small preset, dm_control cartpole from
+  pixels, 50k env steps), a Dreamer-style actor and value (``recede.algos.planet.LatentActorCritic``: 2 × 200 ELU,
+  imagination horizon 15, λ-returns with γ 0.99, λ 0.95, backpropagated through the frozen RSSM) are trained
+  offline in imagination from the run's own replay (16 chunks × 32 steps of posterior starts per update). Then, on
+  the same evaluation episodes: the actor's mode (one forward pass per action) against CEM planning on the same
+  RSSM (the recipe's: H 12, 400 candidates × 5 iterations) — return and ms per action. The actor is also evaluated
+  along its training (return vs updates): how much offline gradient training a policy needs to match online
+  sampling. ``--quick``: a debug pixel pendulum.
+- ``tdmpc2``: TD-MPC2's own amortised policy, the policy prior that its update trains beside the model (to
+  maximise Q), against its MPPI planning on the same model, at each checkpoint kept along training
+  (``claims/_tdmpc2.py``'s runs, shared with claim 2: ``benchmarks/tdmpc2.py``'s reacher-easy by default, small
+  preset, 20k env steps, a checkpoint every 4k): ``agent.evaluate``'s episodes with ``plan=False`` (the prior's
+  mean, one pass of encoder and policy) and with planning (512 samples × 6 it., H 3, 24 of them from the prior,
+  γ^H·Q at the horizon), ``--tdmpc2-episodes`` noise-free episodes each, the same for both and every checkpoint
+  (reset seeds 1 000 000 + i, the runs' final-evaluation seeds) — return and ms per action.
+  Processes of different ``--seeds`` may run side by side (their seeds add up in the result file; each
+  trains its own runs).
 """
 
 from __future__ import annotations
 
+import argparse
+import functools
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from _plot import figure
-from _run import HERE, parser, publish, start, write
+from _run import HERE, parser, stamped, start
+from _tdmpc2 import QUICK_MAX_STEPS, add_arguments, episode_count, evaluate_episodes, run_parts, runs
 
 RUNS = HERE.parent / "results" / "runs"
 TASKS = ("swingup", "balance")
@@ -83,13 +96,8 @@ def one(agent, *, updates: int, checkpoints: int, episodes: int, seed: int, quic
             "planner_ms_per_action": plan_ms, "actor_train_s_shared_machine": train_s, "curve": curve}
 
 
-def main() -> None:
-    p = parser(__doc__)
-    p.add_argument("--updates", type=int, default=3000, help="actor-critic updates in imagination")
-    p.add_argument("--episodes", type=int, default=3, help="evaluation episodes per method")
-    p.add_argument("--runs", type=Path, default=RUNS, help="where benchmarks/planet.py's run directories are")
-    args = p.parse_args()
-    start(args)
+def planet_part(args: argparse.Namespace) -> dict | None:
+    """The actor trained in imagination vs CEM on each PlaNet run found (``None``: none found)."""
     from recede.algos import PlaNet, load_agent, planet_preset
 
     results: dict = {}
@@ -113,13 +121,41 @@ def main() -> None:
                 print(f"  actor {np.mean(r['actor_returns']):.1f} ({r['actor_ms_per_action']:.1f} ms/action) vs "
                       f"CEM {np.mean(r['planner_returns']):.1f} ({r['planner_ms_per_action']:.0f} ms/action)",
                       flush=True)
+    if not results:
+        return None
     budget = (f"PlaNet small RSSMs (50k env steps); actor-critic {args.updates} updates in imagination (H 15, "
               f"16×32 posterior starts); CEM H 12 × 400 × 5 it.; {args.episodes} evaluation episodes each; seeds "
               + ", ".join(sorted({s for r in results.values() for s in r})))
-    png = write("claim6", args, {"budget": budget, "planet": results,
-                                 "todo": ["TD-MPC2: its policy prior alone vs MPPI planning along training"]})
+    return stamped({"budget": budget, "tasks": results}, args)
+
+
+def tdmpc2_part(args: argparse.Namespace) -> dict:
+    """The policy prior alone vs MPPI planning at each checkpoint of each seed's run."""
+    from recede.algos import load_agent
+
+    max_steps, count = QUICK_MAX_STEPS if args.quick else None, episode_count(args)
+    seeds = {}
+    for seed, run in runs(args).items():
+        points = []
+        for name, steps in run["checkpoints"]:
+            agent = load_agent(run["run"], checkpoint=name)
+            point = {"checkpoint": name, "env_steps": steps, "updates": agent.updates}
+            for label, act in (("prior", functools.partial(agent.act, plan=False)), ("mppi", agent.act)):
+                point[label] = evaluate_episodes(agent, act, agent.reset, count=count, max_steps=max_steps)
+            agent.close()
+            points.append(point)
+            print(f"TD-MPC2 seed {seed} at {steps} env steps ({point['updates']} updates): prior alone "
+                  f"{np.mean(point['prior']['returns']):7.1f} ({point['prior']['ms_per_action']:.1f} ms/action), "
+                  f"MPPI {np.mean(point['mppi']['returns']):7.1f} ({point['mppi']['ms_per_action']:.0f} ms/action)",
+                  flush=True)
+        seeds[str(seed)] = {"run": str(run["run"]), "config": agent.config.to_dict(), "points": points}
+    settings = {"task": args.tdmpc2_task, "episodes": count, "max_steps": max_steps}
+    return stamped({"settings": settings, "by_seed": seeds}, args)
+
+
+def planet_panels(part: dict) -> list[dict]:
     panels = []
-    for task, by_seed in results.items():
+    for task, by_seed in part["tasks"].items():
         seeds = sorted(by_seed)
         x = [c["updates"] for c in by_seed[seeds[0]]["curve"]]
         curves = [[c["return"] for c in by_seed[s]["curve"]] for s in seeds]
@@ -127,8 +163,38 @@ def main() -> None:
         panels.append({"title": f"{task}: actor trained in imagination vs CEM", "xlabel": "actor-critic updates",
                        "ylabel": "return", "series": {"actor (mode)": (x, curves)},
                        "hline": (float(np.mean(planned)), f"CEM planning on the same RSSM ({np.mean(planned):.0f})")})
-    figure(png, panels, caption=budget)
-    publish(png, args)
+    return panels
+
+
+def panels(parts: dict) -> list[dict]:
+    out = planet_panels(parts["planet"]) if "planet" in parts else []
+    return out + ([tdmpc2_panel(parts["tdmpc2"])] if "tdmpc2" in parts else [])
+
+
+def tdmpc2_panel(part: dict) -> dict:
+    """Return vs env steps, the prior alone and MPPI, at the checkpoints that every seed has."""
+    by_seed = list(part["by_seed"].values())
+    common = sorted(set.intersection(*({p["env_steps"] for p in s["points"]} for s in by_seed)))
+    series, horizon = {}, by_seed[0]["config"]["horizon"]
+    for key, label in (("prior", "policy prior alone (its mean)"), ("mppi", f"MPPI planning (H {horizon} + γ^H·Q)")):
+        ys = [[np.mean(p[key]["returns"]) for p in s["points"] if p["env_steps"] in common] for s in by_seed]
+        ms = np.median([p[key]["ms_per_action"] for s in by_seed for p in s["points"]])
+        series[f"{label}, {ms:.3g} ms/action"] = (common, ys)
+    env = by_seed[0]["config"]["env"]
+    return {"title": f"TD-MPC2 {env}: its policy prior vs its planning", "xlabel": "env steps of training",
+            "ylabel": f"return ({part['settings']['episodes']} episodes)", "series": series}
+
+
+def main() -> None:
+    p = parser(__doc__)
+    p.add_argument("--parts", nargs="+", choices=("planet", "tdmpc2"), default=["planet", "tdmpc2"])
+    p.add_argument("--updates", type=int, default=3000, help="PlaNet: actor-critic updates in imagination")
+    p.add_argument("--episodes", type=int, default=3, help="PlaNet: evaluation episodes per method")
+    p.add_argument("--runs", type=Path, default=RUNS, help="where benchmarks/planet.py's run directories are")
+    add_arguments(p, episodes=10)
+    args = p.parse_args()
+    start(args)
+    run_parts("claim6", args, {"planet": planet_part, "tdmpc2": tdmpc2_part}, panels)
 
 
 if __name__ == "__main__":
