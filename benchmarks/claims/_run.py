@@ -187,12 +187,6 @@ def add_parts(p: argparse.ArgumentParser, parts: tuple[str, ...]) -> None:
                    help="parts to run (default: all); the others are kept from the previous results file")
 
 
-def previous(name: str, args: argparse.Namespace) -> dict:
-    """The last results of ``name`` (``results/claims/<name>[_quick].json``; ``{}`` if none)."""
-    path = RESULTS / f"{name}{'_quick' if args.quick else ''}.json"
-    return json.loads(path.read_text()) if path.is_file() else {}
-
-
 def kept(old: dict, keys: tuple[str, ...], part: str = "exact") -> dict:
     """Part ``part`` of the previous results ``old`` (its ``keys``), with the run that made it as ``<part>_run``
     (``command`` and ``seeds``; a file of the scripts' first version lacks it: its top-level ones)."""
@@ -215,6 +209,20 @@ def start(args: argparse.Namespace) -> None:
 def command() -> str:
     """The command line that ran this script, from the repository root."""
     return "python " + shlex.join([f"benchmarks/claims/{Path(sys.argv[0]).name}", *sys.argv[1:]])
+
+
+def previous(name: str, args: argparse.Namespace) -> dict:
+    """The last ``results/claims/<name>[_quick].json`` (``{}``: none): the parts that a run of other parts keeps.
+    Read it just before :func:`write`, so that runs of the same script in parallel (other parts, other seeds)
+    lose none of each other's results."""
+    path = RESULTS / f"{name}{'_quick' if args.quick else ''}.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def stamped(part: dict, args: argparse.Namespace) -> dict:
+    """``part`` of a result file with what made it (its command, seeds and provenance), which outlive a later run
+    of the script's other parts."""
+    return {**part, "command": command(), "seeds": args.seeds, "provenance": provenance()}
 
 
 def write(name: str, args: argparse.Namespace, data: dict) -> Path:
