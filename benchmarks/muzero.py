@@ -29,6 +29,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import provenance  # noqa: E402
+from _sweep import add_sweep_options, check_done, train_sweep  # noqa: E402
 
 from recede.algos.muzero import evaluate_returns, play_vs_expert
 
@@ -47,30 +48,16 @@ def train_seeds(env: str, seeds: list[int], minutes: float | None, out: Path | N
     has: 100 games per side against the expert (seeds 1000 + seed, 2000 + seed), or 10 episodes (seed 10 000 +
     seed). ``out``: keep the sweep (its run directories) there; an existing sweep there is resumed."""
     from recede.algos import load_agent
-    from recede.sweep import Sweep, SweepSpec
 
     flags = ["--preset", preset, "--no-tensorboard"]
     if minutes is not None:
         flags += ["--minutes", f"{minutes:g}"]
     if env_steps is not None:
         flags += ["--env-steps", str(env_steps)]
-    spec = SweepSpec("muzero", [env], seeds, flags=flags, threads=threads)
-
-    def show(statuses: list) -> None:
-        for st in statuses:
-            if st.state in ("done", "failed") and st.name not in shown:
-                shown.add(st.name)
-                print(f"{st.name}: {st.state}" + (f" ({st.error})" if st.error else
-                                                  f", {st.env_steps} env steps, {st.elapsed_s:.0f} s"), flush=True)
-
-    shown: set[str] = set()
     with tempfile.TemporaryDirectory(prefix="muzero_bench_") as tmp:
         where = out if out is not None else Path(tmp) / "sweep"
-        result = Sweep(spec, where, workers=workers, executor=executor, retries=0).run(
-            resume=(where / "sweep.json").is_file(), on_update=show)
-        failed = [r for r in result.runs if r.state != "done"]
-        if failed:
-            raise SystemExit(f"{len(failed)} run(s) failed: " + "; ".join(f"{r.name}: {r.error}" for r in failed))
+        result = train_sweep("muzero", env, seeds, flags, where, threads=threads, workers=workers, executor=executor)
+        check_done(result)
         torch.set_num_threads(threads)
         records = []
         for seed, r in zip(seeds, result.runs, strict=True):
@@ -121,15 +108,10 @@ def write(records: list[dict]) -> None:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", choices=["tictactoe", "connect4", "CartPole-v1"], default="tictactoe")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    add_sweep_options(p, out="a temporary one, removed at the end; OUT keeps the runs OUT/ENV/default/seed-N")
     p.add_argument("--minutes", type=float, default=None, help="a wall-time safety stop per run (default: none)")
     p.add_argument("--env-steps", type=int, default=None, help="override the preset's env-step budget")
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, default=None,
-                   help="keep the sweep (run directories OUT/ENV/default/seed-N) here; an existing one is resumed")
-    p.add_argument("--workers", type=int, default=1,
-                   help="seeds trained at once (default 1, as the recorded wall times were: one seed at a time)")
-    p.add_argument("--executor", choices=["local", "ray", "auto"], default="local")
     p.add_argument("--preset", default="default", help=argparse.SUPPRESS)  # smoke tests: debug
     p.add_argument("--results", type=Path, default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)

@@ -1,8 +1,8 @@
 """PETS learning benchmarks on 2 CPU cores: returns after a stated number of environment steps.
 
-    python benchmarks/pets.py --task balance --seed 0        # one task, one seed -> results/pets_balance_s0.json
-    python benchmarks/pets.py --task swingup --seed 0 --oracle   # also the oracle-model MPC ceiling
-    python benchmarks/pets.py --report                       # merge every results/pets_*_s*.json -> pets.json/.md
+    python benchmarks/pets.py --task balance --seeds 0 1 2       # -> results/pets_balance_s{0,1,2}.json
+    python benchmarks/pets.py --task swingup --seeds 0 --oracle  # also the oracle-model MPC ceiling
+    python benchmarks/pets.py --report                           # merge every results/pets_*_s*.json -> pets.json/.md
 
 Tasks and their targets (issue 3):
 
@@ -13,7 +13,14 @@ Tasks and their targets (issue 3):
 - ``pendulum``: Gymnasium Pendulum-v1: mean return >= -200 over the last 3 of 15 episodes.
 
 Each run uses the ``default`` preset of ``recede.algos.pets_preset`` (budgets chosen for 2 cores) and
-``torch.set_num_threads(--threads)``. Wall time includes model fitting, planning and env steps.
+``--threads`` torch threads (default 1). The seeds train as a ``recede sweep`` (``recede.sweep``): each is ``recede
+train pets --env ENV --seed N --preset default --episodes E --no-tensorboard`` (each ``--set NAME=VALUE`` passed
+on as that recipe's own option where it has one, else as ``--set``) in a run directory of its own, under
+``benchmarks/results/runs/pets_TASK_sweep_sSEEDS/`` (``--out`` to choose; an existing sweep there is resumed,
+``--workers 2`` trains two seeds at once, ``--executor ray`` on Ray). Each seed's result file is then written from
+its run directory (its metric rows and config, the run's wall time, which covers model fitting, planning and env
+steps); ``--oracle`` measures the oracle-model MPC here, after the sweep. A run with ``--set`` or ``--episodes``
+writes ``results/custom_pets_TASK_sN.json`` instead, which ``--report`` leaves out.
 """
 
 from __future__ import annotations
@@ -24,7 +31,6 @@ import json
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -33,6 +39,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import provenance  # noqa: E402
+from _sweep import add_sweep_options, check_done, latest_state, sweep_name, train_sweep  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -69,29 +76,64 @@ def oracle_return(env_name: str, config, episodes: int = 1, seed: int = 0) -> fl
     return float(np.mean(rets))
 
 
-def run_task(task: str, seed: int, episodes: int | None, oracle: bool, overrides: dict) -> dict:
-    from recede.algos import PETS, pets_preset
+# set by the script itself for every seed (``--set`` of these would change what its own flags say)
+_OWN = {"episodes": "--episodes", "seed": "--seeds", "env": "--task"}
+
+
+def train_seeds(task: str, seeds: list[int], episodes: int | None, oracle: bool, overrides: dict, *,
+                threads: int = 1, preset: str = "default", out: Path | None = None, workers: int = 1,
+                executor: str = "local") -> list[dict]:
+    """Train every seed through ``recede sweep``'s library, each run ``recede train pets --env ENV --seed N
+    --preset PRESET --episodes E --no-tensorboard`` plus ``overrides`` (the recipe's own option where it has one,
+    else ``--set``) in a run directory of its own; then write each seed's result file from its run directory.
+    ``out``: the sweep directory (default ``RESULTS/runs/[custom_]pets_TASK_sweep_sSEEDS``; an existing sweep there
+    is resumed). ``preset`` other than ``default`` is for smoke tests."""
+    from recede.algos import pets_preset
 
     spec = TASKS[task]
+    for name in overrides:
+        if name in _OWN:
+            raise SystemExit(f"--set {name}=...: use {_OWN[name]}")
+    try:  # a bad setting fails here, before any run starts
+        pets_preset(spec["env"], preset, **overrides)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    custom = bool(overrides) or episodes is not None or preset != "default"
     episodes = episodes or spec["episodes"]
-    config = pets_preset(spec["env"], seed=seed, **overrides)
-    with tempfile.TemporaryDirectory(prefix=f"pets_{task}_") as tmp:
-        agent = PETS(spec["env"], config=config, run_dir=Path(tmp) / "run", tensorboard=False)
-        start = time.perf_counter()
+    stem = f"custom_pets_{task}" if custom else f"pets_{task}"
+    where = out if out is not None else RESULTS / "runs" / sweep_name(stem, seeds)
+    flags = ["--preset", preset, "--episodes", str(episodes), "--no-tensorboard"]
+    result = train_sweep("pets", spec["env"], seeds, flags, where, settings=overrides, threads=threads,
+                         workers=workers, executor=executor)
+    torch.set_num_threads(threads)
+    records = []
+    for seed, r in zip(seeds, result.runs, strict=True):
+        if r.state == "done":
+            res = {**seed_result(task, seed, Path(r.run_dir), r.result or {}, oracle=oracle, threads=threads),
+                   "provenance": provenance()}
+            RESULTS.mkdir(parents=True, exist_ok=True)
+            (RESULTS / f"{stem}_s{seed}.json").write_text(json.dumps(res, indent=2) + "\n")
+            records.append(res)
+    check_done(result)
+    return records
 
-        def cb(e: dict) -> None:
-            if e["event"] == "episode":
-                print(f"[{task} s{seed}] episode {e['episode'] + 1}: return {e['ret']:.1f} ({e['length']} steps, "
-                      f"plan {e['plan_ms']:.0f} ms/step, {time.perf_counter() - start:.0f} s)", flush=True)
 
-        rows = agent.learn(episodes, callback=cb)
-        wall = time.perf_counter() - start
+def seed_result(task: str, seed: int, run_dir: Path, closing: dict, *, oracle: bool, threads: int) -> dict:
+    """One seed's result (the keys the script has always written) from its run directory: the metric rows and
+    config of its latest checkpoint; ``closing``: ``recede train pets``'s closing JSON (its wall time)."""
+    from recede.algos import PETSConfig
+
+    spec = TASKS[task]
+    state = latest_state(run_dir)
+    rows = [r for r in state["metrics_rows"] if r.get("kind") != "eval"]
+    config = PETSConfig.from_dict(state["config"])
     rets = [float(r["ret"]) for r in rows]
     out = dict(task=task, env=spec["env"], seed=seed, episodes=len(rows), env_steps=int(rows[-1]["env_steps"]),
-               wall_s=round(wall, 1), returns=[round(r, 2) for r in rets],
-               plan_ms=[None if not np.isfinite(r["plan_ms"]) else round(float(r["plan_ms"]), 1) for r in rows],
+               wall_s=round(float(closing["wall_s"]), 1), returns=[round(r, 2) for r in rets],
+               plan_ms=[None if r.get("plan_ms") is None or not np.isfinite(r["plan_ms"])
+                        else round(float(r["plan_ms"]), 1) for r in rows],
                fit_s=[round(float(r.get("fit_s", 0.0) or 0.0), 2) for r in rows], config=config.to_dict(),
-               torch_threads=torch.get_num_threads())
+               torch_threads=threads, run_dir=str(run_dir))
     if task == "balance":
         out["episode5_return"] = rets[4] if len(rets) >= 5 else None
         out["pass"] = bool(len(rets) >= 5 and max(rets[:5]) >= 190 and rets[4] >= 190)
@@ -188,34 +230,36 @@ def report() -> None:
     print("\n".join(lines))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--task", choices=sorted(TASKS))
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--episodes", type=int, default=None)
-    ap.add_argument("--threads", type=int, default=1)
+    add_sweep_options(ap, out="results/runs/pets_TASK_sweep_sSEEDS, custom_pets_... with --set or --episodes")
+    ap.add_argument("--episodes", type=int, default=None, help="episodes in total (default: the task's)")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads of each run")
     ap.add_argument("--oracle", action="store_true", help="also measure oracle-model MPC (swing-up ceiling)")
-    ap.add_argument("--set", nargs="*", default=[], help="preset overrides KEY=VALUE")
+    ap.add_argument("--set", nargs="*", default=[], help="preset overrides KEY=VALUE (the runs' --set, or the "
+                    "option of recede train pets of that name)")
+    ap.add_argument("--preset", choices=("default", "debug"), default="default", help=argparse.SUPPRESS)  # tests
+    ap.add_argument("--results", type=Path, default=None, help=argparse.SUPPRESS)  # tests
     ap.add_argument("--report", action="store_true")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
+    if args.results is not None:
+        global RESULTS
+        RESULTS = args.results
     if args.report:
         report()
         return
     if args.task is None:
         ap.error("--task is required unless --report")
-    torch.set_num_threads(args.threads)
     from recede._settings import parse_settings
 
     try:
         overrides = parse_settings(args.set)
     except ValueError as e:
         ap.error(str(e))
-    out = {**run_task(args.task, args.seed, args.episodes, args.oracle, overrides), "provenance": provenance()}
-    RESULTS.mkdir(exist_ok=True)
-    custom = bool(overrides) or args.episodes is not None
-    path = RESULTS / (f"custom_pets_{args.task}_s{args.seed}.json" if custom else f"pets_{args.task}_s{args.seed}.json")
-    path.write_text(json.dumps(out, indent=2) + "\n")
-    print(json.dumps({k: v for k, v in out.items() if k != "config"}))
+    records = train_seeds(args.task, args.seeds, args.episodes, args.oracle, overrides, threads=args.threads,
+                          preset=args.preset, out=args.out, workers=args.workers, executor=args.executor)
+    print(json.dumps([{k: v for k, v in r.items() if k not in ("config", "provenance")} for r in records]))
 
 
 if __name__ == "__main__":

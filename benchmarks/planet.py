@@ -34,6 +34,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import provenance  # noqa: E402
+from _sweep import add_sweep_options, check_done, sweep_name, train_sweep  # noqa: E402
 
 from recede._io import atomic_write_json, read_json  # noqa: E402
 
@@ -51,34 +52,18 @@ def train_seeds(task: str, seeds: list[int], steps: int, preset: str, eval_every
     directory of its own; then write each seed's result file from its run directory. ``out``: the sweep directory
     (default ``RESULTS/runs/planet_TASK_sweep_sSEEDS``; an existing sweep there is resumed). ``env`` replaces
     ``dmc:cartpole-TASK`` (smoke tests)."""
-    from recede.sweep import Sweep, SweepSpec
-
     env = env or f"dmc:cartpole-{task}"
     flags = ["--preset", preset, "--steps", str(steps), "--eval-every", str(eval_every),
              "--eval-episodes", str(eval_episodes), "--set", f"keep_every={eval_every}"]
-    spec = SweepSpec("planet", [env], seeds, flags=flags, threads=threads)
-    where = out if out is not None else RESULTS / "runs" / f"planet_{task}_sweep_s{'-'.join(map(str, seeds))}"
-
-    def show(statuses: list) -> None:
-        for st in statuses:
-            if st.state in ("done", "failed", "skipped") and st.name not in shown:
-                shown.add(st.name)
-                print(f"{st.name}: {st.state}" + (f" ({st.error})" if st.error else
-                                                  f", {st.env_steps} env steps, {st.elapsed_s or 0:.0f} s"),
-                      flush=True)
-
-    shown: set[str] = set()
-    result = Sweep(spec, where, workers=workers, executor=executor, retries=0).run(
-        resume=(where / "sweep.json").is_file(), on_update=show)
+    where = out if out is not None else RESULTS / "runs" / sweep_name(f"planet_{task}", seeds)
+    result = train_sweep("planet", env, seeds, flags, where, threads=threads, workers=workers, executor=executor)
     records = []
     for seed, r in zip(seeds, result.runs, strict=True):
         if r.state == "done":
             res = seed_result(task, seed, Path(r.run_dir), r.result or {}, preset=preset)
             atomic_write_json(RESULTS / f"planet_{task}_s{seed}.json", res)
             records.append(res)
-    failed = [r for r in result.runs if r.state != "done"]
-    if failed:
-        raise SystemExit(f"{len(failed)} run(s) failed: " + "; ".join(f"{r.name}: {r.error}" for r in failed))
+    check_done(result)
     return records
 
 
@@ -282,18 +267,13 @@ def report() -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=("swingup", "balance"), default="swingup")
-    p.add_argument("--seeds", "--seed", type=int, nargs="+", default=[0])
+    add_sweep_options(p, out="results/runs/planet_TASK_sweep_sSEEDS")
     p.add_argument("--steps", type=int, default=50_000, help="env steps")
     p.add_argument("--preset", choices=("small", "paper", "debug"), default="small")
     p.add_argument("--eval-every", type=int, default=10_000, help="env steps between evaluations (and checkpoints "
                    "kept)")
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--out", type=Path, default=None, help="the sweep directory (default: "
-                   "results/runs/planet_TASK_sweep_sSEEDS); an existing sweep there is resumed")
-    p.add_argument("--workers", type=int, default=1,
-                   help="seeds trained at once (default 1, as the recorded wall times were: one seed at a time)")
-    p.add_argument("--executor", choices=("local", "ray", "auto"), default="local")
     p.add_argument("--env", default=None, help=argparse.SUPPRESS)  # smoke tests: pendulum-pixels
     p.add_argument("--report", action="store_true")
     p.add_argument("--speed", action="store_true")

@@ -1,10 +1,9 @@
 """TD-MPC2 learning benchmark on dm_control (``small`` preset, CPU): return at 20k environment steps.
 
-    python benchmarks/tdmpc2.py --task balance --seed 0               # results/tdmpc2_balance_mean_tau0.05_s0.json
-    python benchmarks/tdmpc2.py --task balance --seed 1 --execute sample --tau 0.01   # TD-MPC2's acting and τ
-    python benchmarks/tdmpc2.py --task reacher --seed 0 --time-limit 25   # stop after 25 min, record how far
-    python benchmarks/tdmpc2.py --task reacher --seed 0 --save /tmp/agent  # keep the latest agent to replay later
-    python benchmarks/tdmpc2.py --rescore /tmp/agent --final-eval 10  # more evaluation episodes of a saved run
+    python benchmarks/tdmpc2.py --task balance --seeds 0 1 2    # results/tdmpc2_balance_mean_tau0.05_s{0,1,2}.json
+    python benchmarks/tdmpc2.py --task balance --seeds 1 --execute sample --tau 0.01   # TD-MPC2's acting and τ
+    python benchmarks/tdmpc2.py --task reacher --seeds 0 --time-limit 25   # stop after 25 min, record how far
+    python benchmarks/tdmpc2.py --rescore RUN_DIR --final-eval 10  # more evaluation episodes of a finished run
     python benchmarks/tdmpc2.py --report                           # merge -> results/tdmpc2.{json,md,png}
 
 Tasks and targets (issue 5); environment steps = agent steps x action repeat, as TD-MPC's curves count them:
@@ -17,16 +16,26 @@ Tasks and targets (issue 5); environment steps = agent steps x action repeat, as
   learns at 3e-4 and keeps the floor at 0.05). ``--action-repeat 2 --set lr=3e-4 --set std_min_start=null``
   runs it as the balance task does.
 
-``--set NAME=VALUE`` changes any other ``TDMPC2Config`` setting; each setting lands in the result's file name,
-and ``--report`` groups the runs by setting.
+``--set NAME=VALUE`` changes any other ``TDMPC2Config`` setting; each setting that differs from the preset lands
+in the result's file name, and ``--report`` groups the runs by setting.
+
+The seeds train as a ``recede sweep`` (``recede.sweep``): each is ``recede train tdmpc2 --env ENV --seed N --preset
+PRESET --steps STEPS --eval-every E --execute X --action-repeat R --device D --set final_eval_episodes=F
+--no-tensorboard`` (and ``--tau``, ``--seed-steps``, ``--minutes`` from ``--time-limit`` where given, the task's and
+``--set``'s settings as the recipe's own options or ``--set``) in a run directory of its own, under
+``benchmarks/results/runs/RESULT_sweep_sSEEDS/`` (RESULT: the result file's name without its seed; ``--out`` to
+choose; an existing sweep there is resumed, ``--workers 2`` trains two seeds at once, ``--executor ray`` on Ray).
+Each seed's result file is then written from its run directory, which also keeps its latest agent
+(``checkpoints/latest``, rewritten after every episode).
 
 The published curves come from /work/shared/reference-results/tdmpc2/ (the TD-MPC2 repository's results
 folder, and TD-MPC's own curves as ``tdmpc1_*``). The "return at N steps" of a run is its last
 noise-free evaluation (``--eval-every``, ``--final-eval``), else the mean of its last two training episodes (which carry
 exploration noise). TD-MPC and TD-MPC2 evaluate 10 episodes; reacher's returns are all-or-nothing per episode
-(~0 or ~950), so fewer episodes say little. ``--rescore DIR`` takes a run's final agent saved with ``--save``
-and evaluates it on further episodes (seeds after those already recorded) up to ``--final-eval`` in all.
-Wall time includes env steps, planning and updates; ``torch.set_num_threads(--threads)``.
+(~0 or ~950), so fewer episodes say little. ``--rescore DIR`` takes a finished run's directory (or an agent saved
+with ``--save``) and evaluates its final agent on further episodes (seeds after those already recorded) up to
+``--final-eval`` in all. Wall time (``wall_s``) is the run's training time: env steps, planning, updates and
+periodic evaluations, not the final evaluation; each run sets ``torch.set_num_threads(--threads)``.
 """
 
 from __future__ import annotations
@@ -38,6 +47,8 @@ import json
 import math
 import os
 import platform
+import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -47,8 +58,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import provenance  # noqa: E402
+from _sweep import add_sweep_options, check_done, latest_state, sweep_name, train_sweep  # noqa: E402
 
-from recede._io import atomic_write_json, load_checkpoint
+from recede._io import atomic_write_json, load_checkpoint, read_json
 from recede._settings import parse_settings
 
 HERE = Path(__file__).resolve().parent
@@ -68,71 +80,121 @@ TASKS = {
 FRESH_SEEDS = 5
 
 
-def run(task: str, seed: int, steps: int, threads: int, time_limit_min: float | None, seed_steps: int | None,
-        eval_every: int, preset: str, device: str, final_eval: int = 0, execute: str = "mean",
-        save: str | None = None, tau: float | None = None, action_repeat: int | None = None,
-        settings: dict | None = None) -> dict:
-    from recede.algos import TDMPC2, tdmpc2_preset
+# the script's own flags for these settings (``--set`` of one would contradict them)
+_OWN = {"seed": "--seeds", "env": "--task", "steps": "--steps", "seed_steps": "--seed-steps",
+        "eval_every": "--eval-every", "final_eval_episodes": "--final-eval", "max_minutes": "--time-limit",
+        "execute": "--execute", "tau": "--tau", "action_repeat": "--action-repeat"}
 
-    torch.set_num_threads(threads)
+
+def task_settings(task: str, preset: str, settings: dict | None = None) -> dict:
+    """The task's settings with ``settings`` over them, less those equal to the preset's (one set to the preset's
+    value is no other setting): what names a result and its runs' directories."""
+    from recede.algos import tdmpc2_preset
+
+    base = tdmpc2_preset(TASKS[task]["env"], preset).to_dict()
+    return {k: v for k, v in sorted({**TASKS[task]["settings"], **(settings or {})}.items())
+            if k not in base or v != base[k]}
+
+
+def train_seeds(task: str, seeds: list[int], steps: int, threads: int, time_limit_min: float | None,
+                seed_steps: int | None, eval_every: int, preset: str, device: str, final_eval: int = 0,
+                execute: str = "mean", save: str | None = None, tau: float | None = None,
+                action_repeat: int | None = None, settings: dict | None = None, *, out: Path | None = None,
+                workers: int = 1, executor: str = "local") -> list[dict]:
+    """Train every seed through ``recede sweep``'s library, each run ``recede train tdmpc2 --env ENV --seed N
+    --preset PRESET --steps STEPS --eval-every E --execute X --action-repeat R --device D --set
+    final_eval_episodes=F --no-tensorboard [--tau T] [--seed-steps K] [--minutes M]`` plus the task's and
+    ``settings``' (the recipe's own option where it has one, else ``--set``) in a run directory of its own; then
+    write each seed's result file from its run directory. ``out``: the sweep directory (default
+    ``RESULTS/runs/RESULT_sweep_sSEEDS``; an existing sweep there is resumed). ``save``: also copy each seed's final
+    agent there (``SAVE``, or ``SAVE/seed-N`` for several seeds), for ``--rescore``."""
+    from recede.algos import tdmpc2_preset
+
     spec = TASKS[task]
-    overrides = dict(seed=seed, steps=steps, eval_every=eval_every, execute=execute)
+    for name in settings or {}:
+        if name in _OWN:
+            raise SystemExit(f"--set {name}=...: use {_OWN[name]}")
+    other = task_settings(task, preset, settings)
+    repeat = spec["action_repeat"] if action_repeat is None else action_repeat
+    flags = ["--preset", preset, "--steps", str(steps), "--eval-every", str(eval_every), "--execute", execute,
+             "--action-repeat", str(repeat), "--device", device, "--set", f"final_eval_episodes={final_eval}",
+             "--no-tensorboard"]
     if tau is not None:
-        overrides["tau"] = tau
+        flags += ["--tau", f"{tau!r}"]
     if seed_steps is not None:
-        overrides["seed_steps"] = seed_steps
-    overrides["action_repeat"] = spec["action_repeat"] if action_repeat is None else action_repeat
-    base = tdmpc2_preset(spec["env"], preset).to_dict()
-    # the settings that differ from the preset (one set equal to the preset's is no other setting)
-    settings = {k: v for k, v in {**spec["settings"], **(settings or {})}.items() if k not in base or v != base[k]}
-    overrides.update(settings)
-    agent = TDMPC2(spec["env"], config=tdmpc2_preset(spec["env"], preset, **overrides), device=device)
-    start = time.perf_counter()
-    deadline = None if time_limit_min is None else start + 60 * time_limit_min
-    stopped_early = False
-    while agent.env_steps < steps:
-        # one episode at a time so that a wall-clock limit ends between episodes
-        target = min(steps, agent.env_steps + agent.episode_limit * agent.action_repeat)
-        agent.learn(target)
-        r = agent.metrics[-1]
+        flags += ["--seed-steps", str(seed_steps)]
+    if time_limit_min is not None:
+        flags += ["--minutes", f"{time_limit_min!r}"]
+    given = dict(steps=steps, eval_every=eval_every, execute=execute, action_repeat=repeat,
+                 final_eval_episodes=final_eval, max_minutes=time_limit_min, tau=tau, seed_steps=seed_steps)
+    try:  # the runs' config: a bad setting fails here, before any run starts
+        c = tdmpc2_preset(spec["env"], preset, **{k: v for k, v in given.items() if v is not None}, **other)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    stem = result_path(task, execute, c.tau, 0, repeat, c.seed_steps, other).name.removesuffix("_s0.json")
+    where = out if out is not None else RESULTS / "runs" / sweep_name(stem, seeds)
+    result = train_sweep("tdmpc2", spec["env"], seeds, flags, where, settings=other, threads=threads,
+                         workers=workers, executor=executor)
+    records = []
+    for seed, r in zip(seeds, result.runs, strict=True):
+        if r.state != "done":
+            continue
+        res = seed_result(task, seed, Path(r.run_dir), preset=preset, steps=steps, threads=threads, device=device,
+                          settings=other)
+        atomic_write_json(result_file(res), res)
+        records.append(res)
         if save:
-            agent.save(save)  # the latest agent, rewritten atomically after every episode
-        print(f"[{time.perf_counter() - start:7.1f}s] {r['kind']:5s} ep {r['episode']} return {r['ret']:7.1f} "
-              f"env steps {r['env_steps']} ({r.get('agent_steps_per_s', float('nan')):.2f} agent steps/s)", flush=True)
-        # stop before an episode that would end past the limit (the last one's length predicts it)
-        if deadline is not None and time.perf_counter() + r.get("episode_s", 0.0) > deadline:
-            stopped_early = agent.env_steps < steps
-            break
-    wall = time.perf_counter() - start
-    final_evals = agent.evaluate_returns(final_eval, seed=EVAL_SEED) if final_eval else []
-    if final_evals:
-        print(f"final evaluation ({final_eval} noise-free episodes): {final_evals}", flush=True)
-    rows = agent.metrics
-    if final_evals:
-        rows = rows + [dict(episode=rows[-1]["episode"], kind="eval", ret=float(np.mean(final_evals)), length=0,
-                            env_steps=agent.env_steps, agent_steps=agent.agent_steps)]
+            dest = Path(save) if len(seeds) == 1 else Path(save) / f"seed-{seed}"
+            shutil.rmtree(dest, ignore_errors=True)
+            shutil.copytree(Path(r.run_dir) / "checkpoints" / "latest", dest)
+    check_done(result)
+    return records
+
+
+def seed_result(task: str, seed: int, run_dir: Path, *, preset: str, steps: int, threads: int, device: str,
+                settings: dict) -> dict:
+    """One seed's result (the keys the script has always written, and the run's directory and command) from its
+    run directory: the metric rows, counters, training time and final evaluation of its latest checkpoint, and the
+    model's size."""
+    from recede.algos import TDMPC2
+
+    spec = TASKS[task]
+    state = latest_state(run_dir)
+    agent = TDMPC2.load(run_dir)
+    c = agent.config
+    rows = state["metrics_rows"]  # as logged, non-finite numbers as null (as the result files have always had)
+    final_evals = [float(x) for x in next(iter(state.get("final_eval_returns", {}).values()), [])]
     train = [r for r in rows if r["kind"] != "eval"]
     evals = [r for r in rows if r["kind"] == "eval"]
     mpc = [r for r in train if r["kind"] == "mpc"]
     final = float(evals[-1]["ret"]) if evals else float(np.mean([r["ret"] for r in train[-2:]]))
+    wall = float(state["train_seconds"])
+    env_steps = int(state["env_steps"])
+    record = read_json(run_dir / "sweep_result.json") if (run_dir / "sweep_result.json").is_file() else {}
     return {
-        "task": task, "env": spec["env"], "seed": seed, "preset": preset, "execute": execute, "steps_target": steps,
-        "tau": agent.config.tau, "action_repeat": agent.action_repeat, "seed_steps_setting": agent.config.seed_steps,
-        "seed_steps": agent.seed_steps, "settings": dict(sorted(settings.items())),
-        "config": agent.config.to_dict(),
-        "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
-        "stopped_early": stopped_early, "final_return": final, "final_eval_returns": final_evals,
+        "task": task, "env": spec["env"], "seed": seed, "preset": preset, "execute": c.execute, "steps_target": steps,
+        "tau": c.tau, "action_repeat": agent.action_repeat, "seed_steps_setting": c.seed_steps,
+        "seed_steps": agent.seed_steps, "settings": dict(sorted(settings.items())), "config": c.to_dict(),
+        "env_steps": env_steps, "agent_steps": int(state["agent_steps"]), "updates": int(state["updates"]),
+        "stopped_early": env_steps < steps, "final_return": final, "final_eval_returns": final_evals,
         "final_return_source": "eval" if evals else "mean of last 2 training episodes",
-        "wall_s": wall, "env_steps_per_s": agent.env_steps / wall,
-        "planned_agent_steps_per_s": float(np.mean([r["agent_steps_per_s"] for r in mpc])) if mpc else None,
-        "plan_ms": float(np.nanmean([r["plan_ms"] for r in mpc])) if mpc else None,
-        "update_ms": float(np.nanmean([r["update_ms"] for r in mpc])) if mpc else None,
-        "params": agent.model.num_parameters(), "target": spec["target"],
-        "rows": [{k: v for k, v in r.items()} for r in rows],
+        "wall_s": wall, "env_steps_per_s": env_steps / wall,
+        "planned_agent_steps_per_s": _mean(mpc, "agent_steps_per_s", skip_nan=False),
+        "plan_ms": _mean(mpc, "plan_ms"), "update_ms": _mean(mpc, "update_ms"),
+        "params": agent.model.num_parameters(), "target": spec["target"], "rows": rows,
         "machine": {"cpu": platform.processor() or platform.machine(), "threads": threads, "torch": torch.__version__,
                     "device": device},
-        "provenance": provenance(),
+        "run_dir": str(run_dir), "train_command": shlex.join(record.get("command", [])), "provenance": provenance(),
     }
+
+
+def _mean(rows: list[dict], key: str, *, skip_nan: bool = True) -> float | None:
+    """Mean of ``key`` over ``rows`` (``None`` without rows); null (non-finite) values are NaN, left out when
+    ``skip_nan``."""
+    if not rows:
+        return None
+    vals = [math.nan if r.get(key) is None else float(r[key]) for r in rows]
+    return float(np.nanmean(vals) if skip_nan else np.mean(vals))
 
 
 EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed EVAL_SEED + i
@@ -165,7 +227,8 @@ def _result_of_agent(task: str, config: dict, action_repeat: int) -> Path:
 
 
 def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
-    """Evaluate the final agent of a finished run (saved with ``--save``) on more noise-free episodes.
+    """Evaluate the final agent of a finished run (its run directory, or the agent saved with ``--save``) on more
+    noise-free episodes.
 
     The agent must be the one the result file records (same env, seed, τ, acting, env steps and updates);
     episodes already recorded are kept and the new ones continue their seeds, so the result equals
@@ -175,7 +238,9 @@ def rescore(agent_dir: str, episodes: int, threads: int) -> dict:
 
     torch.set_num_threads(threads)
     agent = TDMPC2.load(agent_dir)
-    saved = load_checkpoint(agent_dir)[1]  # the step counts at saving (a loaded agent holds no replay data)
+    latest = Path(agent_dir) / "checkpoints" / "latest"  # a run directory's final agent
+    # the step counts at saving (a loaded agent holds no replay data)
+    saved = load_checkpoint(latest if latest.is_dir() else agent_dir)[1]
     c = agent.config
     task = next((t for t, spec in TASKS.items() if spec["env"] == c.env), None)
     if task is None:
@@ -361,32 +426,39 @@ def _parse_settings(parser: argparse.ArgumentParser, pairs: list[str]) -> dict:
         parser.error(str(e))
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", choices=sorted(TASKS))
-    p.add_argument("--seed", type=int, default=0)
+    add_sweep_options(p, out="results/runs/RESULT_sweep_sSEEDS, RESULT the result file's name without _sN")
     p.add_argument("--steps", type=int, default=20_000, help="environment steps (agent steps x action repeat)")
     p.add_argument("--seed-steps", type=int, default=None, help="random agent steps first (default: TD-MPC2's)")
     p.add_argument("--eval-every", type=int, default=0, help="noise-free evaluation every N env steps (0: never)")
     p.add_argument("--final-eval", type=int, default=10,
                    help="noise-free evaluation episodes at the end (TD-MPC and TD-MPC2 evaluate 10; 0: none)")
     p.add_argument("--time-limit", type=float, default=None,
-                   help="stop training before an episode that would end after this many minutes")
-    p.add_argument("--threads", type=int, default=1)
+                   help="stop training before an episode that would end after this many minutes of the run's "
+                        "training (recede train tdmpc2 --minutes), then the final evaluation")
+    p.add_argument("--threads", type=int, default=1, help="torch threads of each run")
     p.add_argument("--preset", default="small", choices=["small", "default", "debug"])
     p.add_argument("--device", default="cpu")
     p.add_argument("--execute", default="mean", choices=["sample", "mean"],
                    help="act with an elite drawn by its MPPI weight (TD-MPC2) or with the weighted mean")
-    p.add_argument("--save", default=None, help="folder to keep the latest agent in (rewritten after each episode)")
+    p.add_argument("--save", default=None, help="also copy each seed's final agent here (SAVE/seed-N for several "
+                   "seeds); its run directory keeps it anyway (checkpoints/latest)")
     p.add_argument("--action-repeat", type=int, default=None,
                    help="physics steps per agent step (default: the task's, see TASKS)")
     p.add_argument("--tau", type=float, default=None, help="EMA rate of the target Q heads (default: the preset's)")
     p.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="any other TDMPC2Config setting (e.g. --set lr=1e-3); kept in the result and its file name")
     p.add_argument("--rescore", metavar="DIR", default=None,
-                   help="evaluate a finished run's agent saved in DIR up to --final-eval episodes in all")
+                   help="evaluate a finished run's final agent (its run directory, or DIR of --save) up to "
+                        "--final-eval episodes in all")
+    p.add_argument("--results", type=Path, default=None, help=argparse.SUPPRESS)  # tests
     p.add_argument("--report", action="store_true")
-    a = p.parse_args()
+    a = p.parse_args(argv)
+    if a.results is not None:
+        global RESULTS
+        RESULTS = a.results
     if a.report:
         report()
         return
@@ -396,10 +468,10 @@ def main() -> None:
         return
     if a.task is None:
         p.error("--task is required (or --report, --rescore)")
-    res = run(a.task, a.seed, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset, a.device,
-              a.final_eval, a.execute, a.save, a.tau, a.action_repeat, _parse_settings(p, a.set))
-    atomic_write_json(result_file(res), res)
-    print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
+    records = train_seeds(a.task, a.seeds, a.steps, a.threads, a.time_limit, a.seed_steps, a.eval_every, a.preset,
+                          a.device, a.final_eval, a.execute, a.save, a.tau, a.action_repeat,
+                          _parse_settings(p, a.set), out=a.out, workers=a.workers, executor=a.executor)
+    print(json.dumps([{k: v for k, v in r.items() if k not in ("rows", "config", "provenance")} for r in records]))
 
 
 if __name__ == "__main__":

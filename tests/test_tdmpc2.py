@@ -426,3 +426,56 @@ def test_cli_train_tdmpc2_set_reaches_the_config_and_names_its_errors(tmp_path):
                           (["--set", "seed=3"], "use --seed"), (["--set", "action_repeat=4"], "use --action-repeat")]:
         bad = CliRunner().invoke(cli, [*base, "--out", str(tmp_path / "bad"), *args])
         assert bad.exit_code == 2 and message in bad.output, (args, bad.output)
+
+
+def test_a_wall_clock_stop_ends_before_the_episode_it_predicts_too_long_then_evaluates(tmp_path):
+    """``max_minutes``: training stops before an episode that would end past the limit (the last episode's length
+    predicts it; the clock is the run's training time, which a resumed run continues), says so (``stopped_by``) and
+    ends with the final evaluation at the env steps it reached; resumed with a larger limit it trains on to its
+    budget, its training episodes those of the run without a stop."""
+    import json
+
+    from click.testing import CliRunner
+
+    from recede.cli import cli
+
+    base = ["train", "tdmpc2", "--env", "cartpole-balance", "--preset", "debug", "--steps", "90", "--seed-steps", "40",
+            "--set", "max_episode_steps=30", "--no-tensorboard"]
+    whole = TDMPC2("cartpole-balance", config=tdmpc2_preset("cartpole-balance", "debug", steps=90, seed_steps=40,
+                                                            max_episode_steps=30))
+    whole_rows = whole.learn()
+    assert whole.stopped_by is None and whole.train_seconds > 0
+    run = tmp_path / "run"
+    first = TDMPC2("cartpole-balance", config=whole.config, run_dir=run, tensorboard=False)
+    n1 = whole_rows[0]["env_steps"]
+    first.learn(n1)  # the first episode, no limit
+    first.close()
+    # the clock as the checkpoint keeps it (what follows the checkpoint, its plot, is not counted on a resume)
+    spent = json.loads((run / "checkpoints" / "latest" / "state.json").read_text())["train_seconds"]
+    last_s = first.metrics[-1]["episode_s"]
+    assert first.stopped_by is None and first.env_steps == n1 and 0 < spent <= first.train_seconds and last_s > 0
+    # the limit falls within what the next episode would take: stop before it
+    res = CliRunner().invoke(cli, ["train", "tdmpc2", "--out", str(run), "--resume", "--no-tensorboard",
+                                   "--minutes", repr((spent + 0.5 * last_s) / 60)])
+    assert res.exit_code == 0, res.output
+    record = json.loads(res.output.strip().splitlines()[-1])
+    assert record["stopped_by"] == "max_minutes" and record["env_steps"] == n1 and "stopped by --minutes" in res.output
+    state = json.loads((run / "checkpoints" / "latest" / "state.json").read_text())
+    final = state["metrics_rows"][-1]
+    assert (final["kind"], final["final"], final["env_steps"], final["eval_episodes"]) == ("eval", True, n1, 1)
+    assert record["final_eval_returns"] == [final["ret"]] == state["final_eval_returns"]["cartpole-balance"]
+    assert record["train_s"] == pytest.approx(state["train_seconds"], abs=0.05) and state["train_seconds"] >= spent
+    # a larger limit: on to the budget, the same training episodes as the run that never stopped
+    again = TDMPC2("cartpole-balance", run_dir=run, resume=True, tensorboard=False, max_minutes=1e6)
+    rows = again.learn()
+    again.close()
+    assert again.stopped_by is None and again.env_steps == 90 and again.config.max_minutes == 1e6
+    assert [(r["kind"], r["env_steps"], r["ret"]) for r in rows if r["kind"] != "eval"] == \
+        [(r["kind"], r["env_steps"], r["ret"]) for r in whole_rows if r["kind"] != "eval"]
+    assert [(r["env_steps"], r["ret"]) for r in rows if r.get("final")][-1] == \
+        [(r["env_steps"], r["ret"]) for r in whole_rows if r.get("final")][-1]
+    for bad in ("0", "-1"):
+        out = CliRunner().invoke(cli, [*base, "--out", str(tmp_path / "bad"), "--minutes", bad])
+        assert out.exit_code == 2 and "--minutes" in out.output
+    with pytest.raises(ValueError, match="max_minutes must be None or a number > 0"):
+        TDMPC2Config(env="x", max_minutes=0)

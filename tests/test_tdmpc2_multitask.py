@@ -327,7 +327,7 @@ def test_cli_train_eval_resume_a_two_task_run(tmp_path):
     assert res.exit_code == 0, res.output
     record = json.loads(res.stdout.strip().splitlines()[-1])
     assert record["tasks"] == ["cartpole-balance", "dmc:reacher-easy"] and record["action_repeats"] == [1, 2]
-    assert set(record["eval_returns"]) == set(record["tasks"])
+    assert set(record["eval_returns"]) == set(record["tasks"]) == set(record["final_eval_returns"])
     config = json.loads((run / "config.json").read_text())
     assert config["config"]["env"] == MIXED and config["tasks"] == record["tasks"]
     rows = (run / "metrics.csv").read_text().splitlines()

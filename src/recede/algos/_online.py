@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import os
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, ClassVar
@@ -155,6 +156,11 @@ class StepBudgetAgent(OnlineAgent):
     **Checkpoint history** (``keep_every`` > 0): at the end of the episode during which the env steps reach the
     next multiple of ``keep_every``, the checkpoint is also kept as ``checkpoints/at<env_steps>/``
     (``load_agent(run_dir, checkpoint="at10000")``).
+
+    **Wall-clock stop** (a recipe whose :meth:`_time_limit_s` is not ``None``, e.g. TD-MPC2's ``max_minutes``):
+    training stops before an episode that would end past the limit (the last episode's length predicts it), sets
+    :attr:`stopped_by` and ends with the final evaluation, as at the end of the budget. The clock is
+    :attr:`train_seconds`, which a resumed run continues.
     """
 
     #: reset seeds of the periodic evaluations' episodes (``+ i``), apart from the final evaluation's 1_000_000
@@ -163,6 +169,13 @@ class StepBudgetAgent(OnlineAgent):
     _final_replaces_periodic: ClassVar[bool] = True
     _evals_done = 0  # periodic evaluations done: env steps // eval_every when the last one ran
     _keeps_done = 0  # likewise for the checkpoints kept (keep_every)
+    #: seconds spent in :meth:`_learn`'s loop (episodes, periodic evaluations, checkpoints; not the final
+    #: evaluation), over every invocation of the run: the clock of the wall-clock stop
+    train_seconds: float = 0.0
+    #: why the last ``learn`` ended short of its budget: ``"max_minutes"`` (the wall-clock stop), else ``None``
+    stopped_by: str | None = None
+    #: the returns of the final evaluation's episodes, ``{task: [return, ...]}`` (empty before it ran)
+    final_eval_returns: dict[str, list[float]] = {}
 
     @property
     def agent_steps(self) -> int:
@@ -205,6 +218,10 @@ class StepBudgetAgent(OnlineAgent):
             if callback is not None:
                 callback({"event": "eval", **erow})
 
+    def _time_limit_s(self) -> float | None:
+        """Seconds of :attr:`train_seconds` after which training stops (``None``: no wall-clock stop)."""
+        return None
+
     def _keep_due(self) -> bool:
         """Whether the episode just collected reached the next multiple of ``keep_every`` env steps."""
         every = self.config.keep_every
@@ -212,14 +229,26 @@ class StepBudgetAgent(OnlineAgent):
 
     def _learn(self, steps: int | None, callback: Callback | None) -> list[dict[str, Any]]:
         """``learn``'s loop: episodes until ``steps`` env steps (each followed by a periodic evaluation when one is
-        due), checkpoints (kept in the history when one is due), then the final evaluation."""
+        due), checkpoints (kept in the history when one is due), then the final evaluation. The wall-clock stop
+        (:meth:`_time_limit_s`) ends the loop early, before an episode it predicts would end past the limit."""
         steps = self.config.steps if steps is None else int(steps)
+        limit = self._time_limit_s()
+        start, before = time.perf_counter(), self.train_seconds
+        last = next((r for r in reversed(self.metrics) if r.get("kind") != "eval"), {})
+        last_s = float(last.get("episode_s") or 0.0)  # the last episode's length predicts the next one's
+        self.stopped_by = None
         while self.env_steps < steps:
+            self.train_seconds = before + time.perf_counter() - start
+            if limit is not None and self.train_seconds + last_s > limit:
+                self.stopped_by = "max_minutes"
+                break
             row = self._episode(steps, callback)
             self._log(row)
             if callback is not None:
                 callback({"event": "episode", **row})
             self._after_episode(row, callback)
+            self.train_seconds = before + time.perf_counter() - start
+            last_s = float(row.get("episode_s") or 0.0)
             keep = self.run is not None and self._keep_due()
             if keep:
                 self._keeps_done = self.env_steps // self.config.keep_every
@@ -227,8 +256,10 @@ class StepBudgetAgent(OnlineAgent):
                                          or self.env_steps >= steps or keep):
                 self._checkpoint(keep=f"at{self.env_steps}" if keep else None)
                 self._plot([r for r in self.run.rows if r.get("kind") != "eval"])
+        self.train_seconds = before + time.perf_counter() - start
         c = self.config
-        if self.env_steps >= c.steps and c.final_eval_episodes and self._final_eval_at != self.env_steps:
+        ends = self.env_steps >= c.steps or self.stopped_by is not None
+        if ends and c.final_eval_episodes and self._final_eval_at != self.env_steps:
             self._final_evaluation(callback)
         return self.metrics
 
@@ -238,19 +269,21 @@ class StepBudgetAgent(OnlineAgent):
         n = self.config.final_eval_episodes
         step = None if callback is None else (
             lambda ep, t, ret: callback({"event": "eval_step", "episode": ep, "t": t, "return": ret}))
-        rows = []
+        rows, returns = [], {}
         for name in self.tasks:
             agent = self.for_task(name)
             if callback is not None:
                 callback({"event": "final_eval_start", "episodes": n, "limit": agent.episode_limit,
                           **({"task": name} if len(self.tasks) > 1 else {})})
-            rets = list(agent.evaluate(n, seed=1_000_000, callback=step).returns)
+            rets = [float(r) for r in agent.evaluate(n, seed=1_000_000, callback=step).returns]
+            returns[name] = rets
             erow = dict(episode=max(self.episodes_done - 1, 0), kind="eval", ret=float(np.mean(rets)), length=0,
                         env_steps=self.env_steps, agent_steps=self.agent_steps, eval_episodes=n, final=True)
             if len(self.tasks) > 1:
                 erow["task"] = name
             rows.append(erow)
         self._final_eval_at = self.env_steps
+        self.final_eval_returns = returns
         for erow in rows:
             self._log(erow)
         if self.run is not None:
@@ -301,7 +334,8 @@ class StepBudgetAgent(OnlineAgent):
 
     def _resume_state(self) -> dict[str, Any]:
         """Recipe state that only a run's checkpoint keeps (what a resume needs)."""
-        return {"evals_done": self._evals_done, "final_eval_at": self._final_eval_at, "keeps_done": self._keeps_done}
+        return {"evals_done": self._evals_done, "final_eval_at": self._final_eval_at, "keeps_done": self._keeps_done,
+                "train_seconds": self.train_seconds, "final_eval_returns": self.final_eval_returns}
 
     def _restore_state(self, state: dict[str, Any], resuming: bool) -> None:
         """Read back :meth:`_saved_state` (and, ``resuming``, :meth:`_resume_state`) from ``state``."""
@@ -309,6 +343,9 @@ class StepBudgetAgent(OnlineAgent):
             self._final_eval_at = int(state.get("final_eval_at", -1))
             self._evals_done = int(state.get("evals_done", 0))
             self._keeps_done = int(state.get("keeps_done", 0))
+            self.train_seconds = float(state.get("train_seconds", 0.0))
+            self.final_eval_returns = {k: [float(x) for x in v]
+                                       for k, v in state.get("final_eval_returns", {}).items()}
 
     def _tensors_and_state(self, with_optim: bool) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         tensors = {f"model.{k}": v for k, v in self.model.state_dict().items()}

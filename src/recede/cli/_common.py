@@ -197,11 +197,18 @@ def train_for_steps(agent: Any, label: str, show: Callable[[Any, Any, dict[str, 
 
 def steps_record(command: str, agent: Any, out: str, rows: list[dict[str, Any]], wall: float, done: int, *,
                  resume: bool, **settings: Any) -> dict[str, Any]:
-    """The closing JSON record of a step-budget recipe's ``recede train`` (``settings`` go after ``size``)."""
+    """The closing JSON record of a step-budget recipe's ``recede train`` (``settings`` go after ``size``).
+
+    Besides the summary: ``train_s`` (the run's training time over all its invocations, the final evaluation not
+    counted), ``stopped_by`` (``"max_minutes"`` when the wall-clock stop ended it short of its budget) and
+    ``final_eval_returns`` (the final evaluation's episode returns; a multi-task run: ``{task: [...]}``)."""
     from recede.algos._agent import summary
 
     c = agent.config
+    finals = agent.final_eval_returns
     return {"command": command, "algo": agent.algo, "env": c.env, "run_dir": out, **summary(rows),
+            "final_eval_returns": finals if len(finals) > 1 else next(iter(finals.values()), []),
+            "train_s": round(agent.train_seconds, 1), "stopped_by": agent.stopped_by,
             "wall_s": round(wall, 1), "env_steps_per_s": round(done / wall, 2) if wall > 0 else None,
             "updates": agent.updates, "eval_episodes": c.final_eval_episodes, "action_repeat": agent.action_repeat,
             "nonfinite": int(sum(int(r.get("nonfinite", 0) or 0) for r in rows)), "seed": c.seed, "size": c.size,

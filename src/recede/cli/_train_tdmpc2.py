@@ -25,9 +25,10 @@ from recede.cli._common import (
 __all__ = ["tdmpc2", "run_tdmpc2"]
 
 
-_FLAGS = {k: "--" + k.replace("_", "-") for k in ("steps", "seed", "size", "eval_every", "eval_episodes",
-                                                   "seed_steps", "samples", "horizon", "execute", "tau",
-                                                   "action_repeat", "compile", "env")}
+_FLAGS = {**{k: "--" + k.replace("_", "-") for k in ("steps", "seed", "size", "eval_every", "eval_episodes",
+                                                      "seed_steps", "samples", "horizon", "execute", "tau",
+                                                      "action_repeat", "compile", "env")},
+          "max_minutes": "--minutes"}
 
 
 def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: bool, seed: int | None,
@@ -35,20 +36,25 @@ def run_tdmpc2(*, env: str | None, steps: int | None, out: str | None, resume: b
                threads: int | None = 1, eval_every: int | None = None, eval_episodes: int | None = None,
                seed_steps: int | None = None, samples: int | None = None, horizon: int | None = None,
                execute: str | None = None, tau: float | None = None, action_repeat: int | list | None = None,
-               settings: tuple[str, ...] = (), tensorboard: bool = True) -> dict[str, Any]:
+               minutes: float | None = None, settings: tuple[str, ...] = (), tensorboard: bool = True
+               ) -> dict[str, Any]:
     from recede.algos import TDMPC2, tdmpc2_preset
 
     set_threads(threads)
     check_env_device(env, device, several=True)
     given = recipe_changes(dict(steps=steps, seed=seed, size=size, eval_every=eval_every, eval_episodes=eval_episodes,
                                 seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
-                                action_repeat=action_repeat, compile=compile or None), settings, flags=_FLAGS)
+                                action_repeat=action_repeat, compile=compile or None, max_minutes=minutes), settings,
+                           flags=_FLAGS)
     env, out = run_target("tdmpc2", env, out, resume=resume, default_env="dmc:cartpole-balance")
     agent = open_agent(TDMPC2, tdmpc2_preset, env=env, preset=preset, default_preset="small", out=out,
                        resume=resume, given=given, flags=_FLAGS, tensorboard=tensorboard, device=device)
     rows, wall, done = train_for_steps(agent, "TD-MPC2", _progress_view())
     several = {"tasks": list(agent.tasks), "action_repeats": list(agent.action_repeats)} if len(agent.tasks) > 1 else {}
     record = steps_record("train tdmpc2", agent, out, rows, wall, done, resume=resume, **several)
+    if agent.stopped_by:
+        click.echo(f"stopped by --minutes {agent.config.max_minutes:g} at {agent.env_steps} of {agent.config.steps} "
+                   f"env steps (then the final evaluation): this result is not the budget's", err=True)
     click.echo(f"results in {out}: config.json, metrics.csv, checkpoints/latest, replay/, plots/learning_curve.png",
                err=True)
     emit_json(record)
@@ -120,16 +126,20 @@ def _repeats(value: str | None) -> int | list[int] | None:
               metavar="N[,N...]",
               help="Physics steps per agent step of a dmc:* task (default 2, TD-MPC2's; TD-MPC's curves use 4); a "
                    "multi-task run: one for all its tasks or one per task (2,4).")
+@click.option("--minutes", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="A wall-clock stop (off by default): stop before an episode that would end after this many "
+                   "minutes of training, then the final evaluation; a run it cuts short says so (stopped_by).")
 @set_option
 @click.option("--no-tensorboard", is_flag=True)
 def tdmpc2(env_name: str | None, steps: int | None, out: str | None, resume: bool, seed: int | None,
            preset: str | None, size: str | None, device: str, compile_: bool, threads: int, eval_every: int | None,
            eval_episodes: int | None,
            seed_steps: int | None, samples: int | None, horizon: int | None, execute: str | None,
-           tau: float | None, action_repeat: int | list | None, set_: tuple[str, ...], no_tensorboard: bool) -> None:
+           tau: float | None, action_repeat: int | list | None, minutes: float | None, set_: tuple[str, ...],
+           no_tensorboard: bool) -> None:
     """TD-MPC2: a decoder-free latent model planned with MPPI, policy-prior samples and a value bootstrap."""
     require_out(resume, out)
     run_tdmpc2(env=env_name, steps=steps, out=out, resume=resume, seed=seed, preset=preset, size=size, device=device,
                compile=compile_, threads=threads, eval_every=eval_every, eval_episodes=eval_episodes,
                seed_steps=seed_steps, samples=samples, horizon=horizon, execute=execute, tau=tau,
-               action_repeat=action_repeat, settings=set_, tensorboard=not no_tensorboard)
+               action_repeat=action_repeat, minutes=minutes, settings=set_, tensorboard=not no_tensorboard)

@@ -357,6 +357,11 @@ class TDMPC2(StepBudgetAgent):
     #: a periodic evaluation that falls at the end of training runs beside the final one (as it always has)
     _final_replaces_periodic = False
 
+    def _time_limit_s(self) -> float | None:
+        """``max_minutes`` in seconds: the wall-clock stop (:class:`StepBudgetAgent`)."""
+        m = self.config.max_minutes
+        return None if m is None else 60.0 * m
+
     def _periodic_eval_due(self) -> bool:
         """:meth:`StepBudgetAgent._periodic_eval_due`, once updates have begun (an evaluation due before then runs at
         the end of the first episode with updates)."""

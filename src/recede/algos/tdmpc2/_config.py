@@ -83,6 +83,11 @@ class TDMPC2Config(RecipeConfig):
             ``latest``).
         final_eval_episodes: noise-free episodes of the evaluation that ends training (the figure a run reports:
             TD-MPC2's protocol is 10; 0: none).
+        max_minutes: a wall-clock stop (``None``, every preset's: none): training stops before an episode that
+            would end after this many minutes of training (the last episode's length predicts it; the final
+            evaluation is not counted, and a resumed run's clock goes on from where it stopped), then ends with
+            the final evaluation at the env steps it reached. The budget is ``steps``, so a result does not depend
+            on how busy the machine is unless this cuts it short, which the run says (``stopped_by``).
         compile: ``torch.compile`` the planning rollout and the update (GPU; the first calls pay compile time).
         precision: ``"float32"`` or ``"bfloat16"``: the arithmetic of planning's latent rollouts (training stays
             float32).
@@ -129,6 +134,7 @@ class TDMPC2Config(RecipeConfig):
     eval_every: int = 0
     eval_episodes: int = 1
     final_eval_episodes: int = 10
+    max_minutes: float | None = None
     compile: bool = False
     precision: str = "float32"
     checkpoint_every: int = 1
@@ -138,7 +144,7 @@ class TDMPC2Config(RecipeConfig):
 
     RECIPE: ClassVar[str] = "TD-MPC2"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
-                                            "checkpoint_every", "keep_every")
+                                            "checkpoint_every", "keep_every", "max_minutes")
 
     def validate(self) -> None:
         if self.size not in TDMPC2_SIZES:
@@ -149,6 +155,9 @@ class TDMPC2Config(RecipeConfig):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {v!r}")
+        m = self.max_minutes
+        if m is not None and (not isinstance(m, (int, float)) or isinstance(m, bool) or not m > 0):
+            raise ValueError(f"max_minutes must be None or a number > 0, got {m!r}")
         tasks = task_names(self.env)
         repeats = self.action_repeat if isinstance(self.action_repeat, (list, tuple)) else [self.action_repeat]
         if isinstance(self.action_repeat, (list, tuple)) and len(repeats) != len(tasks):
