@@ -4,6 +4,7 @@
     python benchmarks/planet.py --report        # table + PNG against the published pixel curves
     python benchmarks/planet.py --speed         # ms per planning step and per update (small; --preset to change)
     python benchmarks/planet.py --trust RUN_DIR # predicted vs real reward, k = 1..50 steps open-loop
+    python benchmarks/planet.py --offline RUN_DIR --variant fn1 --set free_nats=1   # a model setting, offline
 
 The seeds train as a ``recede sweep`` (``recede.sweep``): each is ``recede train planet --env dmc:cartpole-TASK
 --preset small --seed N --steps 50000 --eval-every 10000 --eval-episodes 5 --set keep_every=10000`` in a run
@@ -208,6 +209,75 @@ def trust(run_dir: str, episodes: int, horizon: int) -> dict:
     return res
 
 
+def offline(run_dir: Path, variant: str, settings: list[str], updates: int, held_out: int, horizon: int) -> dict:
+    """A fresh RSSM of ``run_dir``'s config with ``settings`` changed, trained ``updates`` times on the run's replay
+    less its last ``held_out`` episodes, then its trust horizon on those: one data set, the model's settings alone
+    varied (``--set free_nats=1``), at a fraction of a run's cost."""
+    from recede.algos import PlaNet
+    from recede.algos.planet import trust_horizon
+    from recede.algos.planet._config import PlaNetConfig
+    from recede.data import ReplayBuffer
+
+    config = read_json(run_dir / "config.json")["config"]
+    changes = dict(kv.split("=", 1) for kv in settings)
+    for k, v in changes.items():
+        if k not in config:
+            raise SystemExit(f"--set {k}: not a PlaNet setting; valid: {', '.join(sorted(config))}")
+        try:
+            changes[k] = json.loads(v)
+        except json.JSONDecodeError:
+            changes[k] = v
+    agent = PlaNet(config=PlaNetConfig(**{**config, **changes, "final_eval_episodes": 0}))
+    stored = list(ReplayBuffer(run_dir / "replay", obs_dtype=np.uint8))
+    if len(stored) <= held_out:
+        raise SystemExit(f"--offline {run_dir}: {len(stored)} stored episodes, {held_out} to hold out")
+    for ep in stored[:-held_out]:
+        agent.buffer.add(ep)
+    test = stored[-held_out:]
+    t = min(len(e) for e in test)
+    obs, act, rew = (np.stack([e.obs[:t + 1] for e in test]), np.stack([e.action[:t] for e in test]),
+                     np.stack([e.reward[:t] for e in test]))
+    t0, losses = time.perf_counter(), []
+    for u in range(updates):
+        losses.append(agent.update())
+        if (u + 1) % max(updates // 10, 1) == 0:
+            last = {k: round(float(np.mean([x[k] for x in losses[-50:]])), 3) for k in losses[-1]}
+            print(f"{variant}: {u + 1} updates, {time.perf_counter() - t0:.0f} s, {last}", flush=True)
+    constant = float(np.mean([e.reward.mean() for e in stored[:-held_out]]))
+    res = trust_horizon(agent.model, obs, act, rew, horizon=horizon, constant=constant)
+    res.update(run_dir=str(run_dir), variant=variant, changes=changes, updates=updates,
+               train_episodes=len(stored) - held_out, held_out=held_out,
+               final_losses={k: float(np.mean([x[k] for x in losses[-100:]])) for k in losses[-1]},
+               train_s_shared_machine=round(time.perf_counter() - t0, 1), command=" ".join(sys.argv),
+               provenance=provenance())
+    atomic_write_json(RESULTS / f"planet_offline_{run_dir.name}_{variant}.json", res)
+    _plot_offline(run_dir.name)
+    return res
+
+
+def _plot_offline(run: str) -> None:
+    """Every offline variant of ``run``: the correlation of predicted and real reward by steps open-loop."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    for path in sorted(RESULTS.glob(f"planet_offline_{run}_*.json")):
+        r = read_json(path)
+        label = f"{r['variant']} ({r['updates']} updates)"
+        ax[0].plot(r["k"], r["corr"], label=label)
+        ax[1].plot(r["k"], np.array(r["mse"]) / np.array(r["mse_constant"]), label=label)
+    ax[0].set(xlabel="steps open-loop k", ylabel="correlation, predicted vs real reward", ylim=(-0.1, 1.0))
+    ax[1].axhline(1.0, color="grey", lw=0.8)
+    ax[1].set(xlabel="steps open-loop k", ylabel="reward MSE ÷ a constant's", yscale="log")
+    ax[0].legend(fontsize=7)
+    fig.suptitle(f"RSSMs trained offline on the replay of {run}, held-out episodes", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(RESULTS / f"planet_offline_{run}.png", dpi=110)
+    plt.close(fig)
+
+
 def _plot_trust(res: dict, path: Path) -> None:
     import matplotlib
 
@@ -311,6 +381,11 @@ def main() -> None:
                         "--task, --seeds (one) and --variant, instead of training")
     p.add_argument("--closing", type=Path, default=None, help="with --from-run: the file holding recede train's "
                    "closing JSON line (its wall time)")
+    p.add_argument("--offline", type=Path, default=None, metavar="RUN_DIR",
+                   help="train a fresh RSSM (its settings changed by --set, named by --variant) on RUN_DIR's replay "
+                        "and measure its trust horizon on the replay's last --held-out episodes")
+    p.add_argument("--updates", type=int, default=2000, help="with --offline: model updates")
+    p.add_argument("--held-out", type=int, default=5, help="with --offline: the replay's last episodes held out")
     p.add_argument("--report", action="store_true")
     p.add_argument("--speed", action="store_true")
     p.add_argument("--speed-env", default="dmc:cartpole-swingup")
@@ -331,6 +406,9 @@ def main() -> None:
         res = speed(a.preset, a.speed_env, a.repeats)
     elif a.trust:
         res = trust(a.trust, a.trust_episodes, a.horizon)
+    elif a.offline:
+        res = offline(a.offline, a.variant or "as-trained", a.settings, a.updates, a.held_out, a.horizon)
+        res = {k: v for k, v in res.items() if k not in ("mse", "mse_constant", "real_std")}
     elif a.from_run:
         closing = {}
         if a.closing is not None:
