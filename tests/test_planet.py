@@ -176,6 +176,7 @@ def test_a_resumed_run_repeats_no_evaluation_and_keeps_its_checkpoint_history(pe
     assert state["env_steps"] == 400 and state["metrics_rows"][-1]["kind"] == "eval"
     early, late = load_agent(run, checkpoint="at200"), load_agent(run)
     assert type(early) is PlaNet and early.updates == 0 and late.updates == again.updates
+    assert (early.env_steps, late.env_steps) == (200, again.env_steps)  # counted without the replay
     for a, b in zip(load_agent(run, checkpoint="at600").model.state_dict().values(),
                     late.model.state_dict().values(), strict=True):
         assert torch.equal(a, b)  # the final evaluation trains nothing

@@ -177,9 +177,13 @@ class StepBudgetAgent(OnlineAgent):
     #: the returns of the final evaluation's episodes, ``{task: [return, ...]}`` (empty before it ran)
     final_eval_returns: dict[str, list[float]] = {}
 
+    #: agent steps of the checkpoint a loaded agent came from (it holds no replay to count them in)
+    _loaded_agent_steps: int = 0
+
     @property
     def agent_steps(self) -> int:
-        return self.buffer.num_transitions
+        """Agent steps trained on: the replay's transitions (a loaded agent: its checkpoint's count)."""
+        return self.buffer.num_transitions or self._loaded_agent_steps
 
     @property
     def env_steps(self) -> int:
@@ -370,3 +374,5 @@ class StepBudgetAgent(OnlineAgent):
                 restore_optimizer(prefix, opt, tensors, state[prefix])
             self._gen.set_state(tensors["rng.gen"].to(torch.uint8).cpu())
         self._restore_state(state, resuming)
+        if not resuming:
+            self._loaded_agent_steps = int(state.get("agent_steps", 0))
