@@ -1,8 +1,8 @@
 """An MkDocs hook for the docs build: the recipe pages' preset tables, read from the code when the site is built.
 
-A page writes ``<!-- presets: pets -->`` (or ``tdmpc2``, ``muzero``, ``planet``) on a line of its own; the hook replaces it
-with a Markdown table of the main settings of every preset, resolved through the recipe's own preset function
-(``pets_preset``, ``tdmpc2_preset``, ``muzero_preset``), so the tables cannot drift from the code.
+A page writes ``<!-- presets: pets -->`` (or ``tdmpc2``, ``muzero``, ``planet``) on a line of its own; the hook
+replaces it with a Markdown table of the main settings of every preset, resolved through the recipe's own preset
+function (``pets_preset``, ``tdmpc2_preset``, ``muzero_preset``), so the tables cannot drift from the code.
 """
 
 from __future__ import annotations
