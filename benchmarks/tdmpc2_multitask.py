@@ -6,6 +6,7 @@ environment steps per task, beside the one-task runs at the same per-task budget
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation no-embedding  # no task embedding (task_dim=0)
     python benchmarks/tdmpc2_multitask.py --seed 0 --tasks balance,reacher,pendulum   # a third embodiment
     python benchmarks/tdmpc2_multitask.py --report                 # merge -> results/tdmpc2_multitask.{json,md,png}
+    python benchmarks/tdmpc2_multitask.py --seed 0 --run-dir runs/mt_s0   # durable: the same command resumes it
 
 Tasks (observation / action sizes): ``balance`` = dmc:cartpole-balance (5 / 1), ``reacher`` = dmc:reacher-easy (6 / 2),
 ``pendulum`` = dmc:pendulum-swingup (3 / 1), ``cup`` = dmc:cup-catch (8 / 2). Targets (issue 18): balance >= 850,
@@ -70,7 +71,9 @@ STEPS_PER_TASK = 20_000
 
 def run(tasks: tuple[str, ...], seed: int, steps_per_task: int, *, ablation: str = "none", preset: str = "small",
         threads: int = 1, time_limit_min: float | None = None, final_eval: int = 10, device: str = "cpu",
-        settings: dict | None = None, save: str | None = None) -> dict:
+        settings: dict | None = None, run_dir: str | Path | None = None) -> dict:
+    """One multi-task run; with ``run_dir`` it is durable (a checkpoint after every episode) and a later call with
+    the same ``run_dir`` and settings resumes it where it stopped (``wall_s`` is then this call's only)."""
     from recede.algos import TDMPC2, tdmpc2_preset
 
     torch.set_num_threads(threads)
@@ -81,7 +84,18 @@ def run(tasks: tuple[str, ...], seed: int, steps_per_task: int, *, ablation: str
     other = {k: v for k, v in given.items() if k not in base or v != base[k]}
     overrides = dict(seed=seed, steps=steps, action_repeat=[TASKS[t]["action_repeat"] for t in tasks],
                      final_eval_episodes=0, **other, **ABLATIONS[ablation])
-    agent = TDMPC2(config=tdmpc2_preset(env, preset, **overrides), device=device)
+    config = tdmpc2_preset(env, preset, **overrides)
+    resume = run_dir is not None and (Path(run_dir) / "config.json").is_file()
+    agent = TDMPC2(config=None if resume else config, run_dir=run_dir, resume=resume, tensorboard=False,
+                   device=device)
+    if resume and agent.config.to_dict() != config.to_dict():
+        differ = sorted(k for k, v in config.to_dict().items() if agent.config.to_dict().get(k) != v)
+        agent.close()
+        raise SystemExit(f"--run-dir {run_dir}: holds a run of other settings ({', '.join(differ)}); "
+                         "give another folder or the same settings")
+    resumed_at = agent.env_steps
+    if resume:
+        print(f"resuming {run_dir} at {resumed_at} of {steps} env steps", flush=True)
     start = time.perf_counter()
     deadline = None if time_limit_min is None else start + 60 * time_limit_min
     stopped_early = False
@@ -90,8 +104,6 @@ def run(tasks: tuple[str, ...], seed: int, steps_per_task: int, *, ablation: str
         nxt = len(agent.buffer) % len(tasks)
         agent.learn(min(steps, agent.env_steps + agent.episode_limits[nxt] * agent.action_repeats[nxt]))
         r = agent.metrics[-1]
-        if save:
-            agent.save(save)
         print(f"[{time.perf_counter() - start:7.1f}s] {r['kind']:5s} ep {r['episode']} {r['task']:22s} return "
               f"{r['ret']:7.1f} env steps {r['env_steps']} ({r.get('agent_steps_per_s', float('nan')):.2f} agent "
               f"steps/s)", flush=True)
@@ -105,7 +117,7 @@ def run(tasks: tuple[str, ...], seed: int, steps_per_task: int, *, ablation: str
         train = [r for r in agent.metrics if r["kind"] != "eval" and r["task"] == name]
         mpc = [r for r in train if r["kind"] == "mpc"]
         env_steps = sum(r["length"] for r in train) * agent.action_repeats[agent.tasks.index(name)]
-        final = float(np.mean(evals)) if evals else float(np.mean([r["ret"] for r in train[-2:]]))
+        final = float(np.mean(evals or [r["ret"] for r in train[-2:]])) if evals or train else float("nan")
         per_task[key] = dict(env=name, env_steps=env_steps, agent_steps=sum(r["length"] for r in train),
                              action_repeat=agent.action_repeats[agent.tasks.index(name)],
                              discount=agent.discounts[agent.tasks.index(name)], final_return=final,
@@ -114,17 +126,20 @@ def run(tasks: tuple[str, ...], seed: int, steps_per_task: int, *, ablation: str
                              target=TASKS[key]["target"],
                              plan_ms=float(np.nanmean([r["plan_ms"] for r in mpc])) if mpc else None)
         print(f"{name}: final return {final:.1f} ({evals})", flush=True)
-    return {
+    res = {
         "tasks": list(tasks), "envs": list(agent.tasks), "seed": seed, "preset": preset, "ablation": ablation,
         "steps_per_task": steps_per_task, "settings": dict(sorted(other.items())), "config": agent.config.to_dict(),
         "env_steps": agent.env_steps, "agent_steps": agent.agent_steps, "updates": agent.updates,
-        "seed_steps": agent.seed_steps, "stopped_early": stopped_early, "per_task": per_task,
-        "wall_s": wall, "env_steps_per_s": agent.env_steps / wall if wall > 0 else None,
+        "seed_steps": agent.seed_steps, "stopped_early": stopped_early, "resumed_at_env_steps": resumed_at,
+        "per_task": per_task,
+        "wall_s": wall, "env_steps_per_s": (agent.env_steps - resumed_at) / wall if wall > 0 else None,
         "params": agent.model.num_parameters(), "rows": agent.metrics,
         "machine": {"cpu": platform.processor() or platform.machine(), "threads": threads, "torch": torch.__version__,
                     "device": device},
         "provenance": provenance(),
     }
+    agent.close()
+    return res
 
 
 def result_path(tasks: tuple[str, ...] | list[str], ablation: str, seed: int, settings: dict | None = None,
@@ -251,7 +266,9 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--preset", default="small", choices=["small", "default", "debug"])
     p.add_argument("--device", default="cpu")
-    p.add_argument("--save", default=None, help="folder to keep the latest agent in (rewritten after each episode)")
+    p.add_argument("--run-dir", default=None,
+                   help="keep the run in this folder (a checkpoint after every episode); rerunning the same command "
+                        "resumes it")
     p.add_argument("--set", metavar="NAME=VALUE", action="append", default=[],
                    help="any other TDMPC2Config setting (e.g. --set tau=0.01); kept in the result and its file name")
     p.add_argument("--report", action="store_true")
@@ -268,7 +285,8 @@ def main() -> None:
     except ValueError as e:
         p.error(str(e))
     res = run(tasks, a.seed, a.steps_per_task, ablation=a.ablation, preset=a.preset, threads=a.threads,
-              time_limit_min=a.time_limit, final_eval=a.final_eval, device=a.device, settings=settings, save=a.save)
+              time_limit_min=a.time_limit, final_eval=a.final_eval, device=a.device, settings=settings,
+              run_dir=a.run_dir)
     atomic_write_json(result_file(res), res)
     print(json.dumps({k: v for k, v in res.items() if k != "rows"}))
 

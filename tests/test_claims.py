@@ -26,10 +26,10 @@ SCRIPTS = {"claim2": "claim2_horizon_value.py", "claim3": "claim3_gradient_vs_sa
 # together past the 60 s a default run may spend, so those run with -m slow. The PETS parts of claims 3, 5, 7 (a
 # quick ensemble trained for 2 episodes) add about 10 s of CPU each.
 SLOW = {"claim3", "claim5", "claim6", "claim7"}
-EXACT_KEYS = {"claim3": ("budget", "many_starts", "gradient_norm_vs_horizon", "dimension_toy"), "claim5": ("tasks",),
+EXACT_KEYS = {"claim5": ("tasks",),
               "claim7": ("steps", "budget", "planners", "mppi_variants", "traces_first_seed")}  # scripts with parts
 # their TD-MPC2 part trains on dm_control reacher-easy
-DMC = {"claim2", "claim6"}
+DMC = {"claim2", "claim3", "claim6"}
 
 
 def _numbers(x):
@@ -61,6 +61,18 @@ def test_quick_mode_writes_results(claim, tmp_path):
         exact = json.loads((tmp_path / f"{claim}_quick.json").read_text())
         assert "pets" not in exact
         proc = _run(claim, tmp_path, "--parts", "pets")
+    elif claim == "claim3":  # three parts, one run each: each later run keeps the earlier parts (layout parts.<name>)
+        _run(claim, tmp_path, "--parts", "exact")
+        exact = json.loads((tmp_path / f"{claim}_quick.json").read_text())["parts"]["exact"]
+        _run(claim, tmp_path, "--parts", "pets")
+        proc = _run(claim, tmp_path, "--parts", "tdmpc2")
+        parts = json.loads((tmp_path / f"{claim}_quick.json").read_text())["parts"]
+        assert list(parts) == ["exact", "pets", "tdmpc2"] and parts["exact"] == exact
+        assert parts["pets"]["command"].endswith("--parts pets") and parts["pets"]["models"][0]["episodes"] == 2
+        seed0 = parts["tdmpc2"]["by_seed"]["0"]
+        assert set(seed0["returns"]) == {"GradientPlanner", "CEM", "MPPI", "GradientRefined(CEM)",
+                                         "TD-MPC2's own MPPI"}
+        assert all(len(r) == 2 for r in seed0["returns"].values()), "2 episodes per planner in quick mode"
     else:
         proc = _run(claim, tmp_path)
     data = json.loads((tmp_path / f"{claim}_quick.json").read_text())
@@ -106,7 +118,7 @@ def test_tdmpc2_parts_evaluate_the_agent_as_it_acts(claims, monkeypatch):
     """Claim 2's MPC at the agent's own horizon with the Q bootstrap, and claim 6's prior alone, play the episodes
     that ``agent.evaluate`` plays (same starts, same actions); without the bootstrap the actions differ."""
     import _tdmpc2
-    from claim2_horizon_value import tdmpc2_mpc
+    from _tdmpc2 import tdmpc2_mpc
 
     from recede.algos import TDMPC2, tdmpc2_preset
 

@@ -441,3 +441,22 @@ def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path
     assert all(t["single_task"] in (950.4, 596.7) for t in table)
     costs = [t["cost"] for t in table if t["ablation"] == "no-mask"]
     assert all(c is not None for c in costs) and "| no-mask |" in md and (tmp_path / "tdmpc2_multitask.png").is_file()
+
+
+def test_the_multitask_benchmark_run_is_durable_and_resumes_where_it_stopped(tmp_path):
+    pytest.importorskip("dm_control")
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "tdmpc2_multitask.py"
+    spec = importlib.util.spec_from_file_location("tdmpc2_multitask_benchmark", script)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    kw = dict(preset="debug", settings={"seed_steps": 30, "max_episode_steps": 20}, run_dir=tmp_path / "run")
+    first = bench.run(("balance", "reacher"), 0, 120, time_limit_min=1e-9, final_eval=0, **kw)  # stops after 1 ep
+    assert first["stopped_early"] and 0 < first["env_steps"] < 240 and first["resumed_at_env_steps"] == 0
+    done = bench.run(("balance", "reacher"), 0, 120, final_eval=1, **kw)
+    assert done["resumed_at_env_steps"] == first["env_steps"] and done["env_steps"] >= 240
+    assert not done["stopped_early"] and [r["episode"] for r in done["rows"]] == list(range(len(done["rows"])))
+    with pytest.raises(SystemExit, match="--run-dir .* other settings .*lr"):
+        bench.run(("balance", "reacher"), 0, 120, final_eval=0, **{**kw, "settings": {**kw["settings"], "lr": 3e-4}})

@@ -87,6 +87,27 @@ def runs(args: argparse.Namespace) -> dict[int, dict]:
     return out
 
 
+def tdmpc2_mpc(agent: Any, horizon: int, terminal_value: bool, search: Any = None) -> tuple[Any, Callable[[int], None]]:
+    """``(mpc, reset(seed))``: ``recede.MPC`` on the agent's model and objective (its discount, with or without the
+    ``γ^H·Q`` bootstrap) searched by ``search`` (default: the agent's own planner at ``horizon``, its std floor at
+    the run's last step). With the defaults at the agent's horizon and the bootstrap it plans as ``agent.act`` /
+    ``agent.reset`` do."""
+    import recede
+    from recede.algos import tdmpc2_planner
+
+    if search is None:
+        search = tdmpc2_planner(agent.config.replace(horizon=horizon), agent.action_dim)
+        search.std_min = agent.std_floor()  # the run's floor at its last step (a schedule may have moved it)
+    mpc = recede.MPC(agent.model, search, discount=agent.discount, terminal_value=terminal_value,
+                     device=agent.device, precision=agent.config.precision)
+
+    def reset(seed: int) -> None:
+        mpc.reset()
+        search.reseed(seed)
+
+    return mpc, reset
+
+
 def episode_count(args: argparse.Namespace) -> int:
     """``--tdmpc2-episodes``, at most 2 in a ``--quick`` run."""
     return min(args.tdmpc2_episodes, 2) if args.quick else args.tdmpc2_episodes
@@ -138,14 +159,14 @@ def merged_parts(name: str, args: argparse.Namespace, new: dict) -> dict:
 
 
 def run_parts(name: str, args: argparse.Namespace, parts: dict[str, Callable[[argparse.Namespace], dict | None]],
-              panels: Callable[[dict], list[dict]]) -> None:
+              panels: Callable[[dict], list[dict]], todo: tuple[str, ...] = ()) -> None:
     """A claims script with parts: run those of ``args.parts`` (``parts[part](args)``; ``None``: nothing measured,
     the last result kept), merge them into the last result file's (:func:`merged_parts`), write it and draw its
-    figure (``panels(parts)``), captioned with every part's budget."""
+    figure (``panels(parts)``), captioned with every part's budget; ``todo``: what the script does not measure yet."""
     new = {part: run(args) for part, run in parts.items() if part in args.parts}
     merged = merged_parts(name, args, {part: result for part, result in new.items() if result is not None})
     caption = "; ".join(part["budget"] for part in merged.values())
-    png = write(name, args, {"budget": caption, "parts": merged, "todo": []})
+    png = write(name, args, {"budget": caption, "parts": merged, "todo": list(todo)})
     drawn = panels(merged)
     if drawn:
         figure(png, drawn, caption=caption)
@@ -159,4 +180,5 @@ def runs_budget(part: dict) -> str:
     c = next(iter(part["by_seed"].values()))["config"]
     return (f"TD-MPC2 {c['env']} ({c['size']} model, {c['steps']} env steps, action repeat {c['action_repeat']}, "
             f"MPPI {c['samples']} × {c['iterations']} it.; seeds {', '.join(part['by_seed'])}), "
-            f"{part['settings']['episodes']} noise-free episodes per point")
+            f"{part['settings']['episodes']} noise-free episodes per point"
+            + (f", {part['settings']['planners']}" if part["settings"].get("planners") else ""))

@@ -27,7 +27,7 @@ import argparse
 
 import numpy as np
 from _run import PENDULUM_OPTIMUM, episode, parser, stamped, start
-from _tdmpc2 import QUICK_MAX_STEPS, add_arguments, episode_count, evaluate_episodes, run_parts, runs
+from _tdmpc2 import QUICK_MAX_STEPS, add_arguments, episode_count, evaluate_episodes, run_parts, runs, tdmpc2_mpc
 from pendulum_value import pendulum_value
 
 import recede
@@ -62,23 +62,6 @@ def exact_part(args: argparse.Namespace) -> dict:
     return stamped({"task": "Pendulum-v1 from hanging down (theta = pi, thetadot = 0)", "steps": steps,
                     "horizons": horizons, "budget": budget, "optimum_from_hanging_down": PENDULUM_OPTIMUM,
                     "runs": runs_, "value": {k: v for k, v in value.info.items() if k != "history"}}, args)
-
-
-def tdmpc2_mpc(agent, horizon: int, terminal_value: bool) -> tuple[recede.MPC, object]:
-    """The agent's planner and objective at ``horizon``, with or without the Q bootstrap: ``(mpc, reset(seed))``,
-    which plan as ``agent.act`` / ``agent.reset`` do at the agent's own horizon with the bootstrap."""
-    from recede.algos import tdmpc2_planner
-
-    search = tdmpc2_planner(agent.config.replace(horizon=horizon), agent.action_dim)
-    search.std_min = agent.std_floor()  # the run's floor at its last step (a schedule may have moved it)
-    mpc = recede.MPC(agent.model, search, discount=agent.discount, terminal_value=terminal_value,
-                     device=agent.device, precision=agent.config.precision)
-
-    def reset(seed: int) -> None:
-        mpc.reset()
-        search.reseed(seed)
-
-    return mpc, reset
 
 
 def tdmpc2_part(args: argparse.Namespace) -> dict:
