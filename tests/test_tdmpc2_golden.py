@@ -106,9 +106,36 @@ def _compare(got, want, where: str) -> None:
         assert got == want, f"{where}: {got!r} != golden {want!r}"
 
 
+FLAT = 1e-5  # a plan whose predicted return is this small searched a flat objective (a reward head still at ~0)
+
+
+def _well_posed(record: dict, golden: dict) -> tuple[dict, dict]:
+    """``record`` and ``golden`` without the actions of plans that searched a flat objective (nor the evaluation
+    that acts by such plans).
+
+    After 80 random env steps reacher-easy's sparse reward has never been seen, so its reward and Q heads predict
+    ~1e-7 everywhere and MPPI's elites are picked by rounding noise: those plans' actions differ between CPUs with
+    the same code (they did between two machines of this project), and so does the return of an evaluation made of
+    them. Their shapes and predicted returns are still compared, and so is everything else (parameters, model
+    outputs, losses, the final evaluation of the training run)."""
+    flat = [i for i, plan in enumerate(golden.get("plans", []))
+            if max(abs(v) for v in plan["predicted_return"]["values"]) < FLAT]
+
+    def strip(rec: dict) -> dict:
+        plans = [{k: ({"shape": v["shape"], "values": []} if i in flat and k in ("actions", "std") else v)
+                  for k, v in plan.items() if not (i in flat and k == "explored")}
+                 for i, plan in enumerate(rec.get("plans", []))]
+        out = {**rec, "plans": plans}
+        if flat:  # an evaluation's return is made of such plans' actions
+            out.pop("evaluate", None)
+        return out
+
+    return strip(record), strip(golden)
+
+
 @pytest.mark.parametrize("env_name", sorted(ENVS))
 def test_one_task_tdmpc2_matches_its_golden_file(env_name):
     if env_name.startswith("dmc:"):
         pytest.importorskip("dm_control")
-    check_golden(ENVS[env_name], _record(env_name), lambda got, saved: _compare(got, saved, env_name),
+    check_golden(ENVS[env_name], _record(env_name), lambda got, saved: _compare(*_well_posed(got, saved), env_name),
                  Path(__file__).name)
