@@ -335,6 +335,33 @@ def test_ablations_train(ablation):
     assert agent.updates > 0 and all(np.isfinite(r["ret"]) for r in rows)
 
 
+def test_a_per_task_q_scale_tracks_each_tasks_range_and_divides_each_sample_by_its_own():
+    from recede.algos.tdmpc2 import RunningScale
+
+    shared, per_task = RunningScale(1.0), RunningScale(1.0, tasks=3)
+    task = torch.tensor([0, 0, 0, 1, 1, 1] * 10)
+    q = torch.where(task == 0, torch.linspace(0, 100, 60), torch.linspace(0, 1, 60))
+    shared.update(q)
+    per_task.update(q, task)
+    assert shared.value.shape == () and per_task.value.shape == (3,)
+    assert per_task.value[0] > 50 * per_task.value[1] > 0 and per_task.value[2] == 1  # task 2 absent: unmoved
+    torch.testing.assert_close(per_task(q, task), q / per_task.value[task])
+    torch.testing.assert_close(shared(q), q / shared.value)
+    with pytest.raises(ValueError, match="needs each sample's task"):
+        per_task.update(q)
+
+
+def test_a_per_task_q_scale_trains_saves_and_resumes_and_a_bad_one_is_named(tmp_path):
+    agent = mt_agent(MIXED, steps=80, q_scale="task")
+    agent.learn()
+    assert agent.scale.value.shape == (2,) and not torch.equal(agent.scale.value, torch.ones(2))
+    agent.save(tmp_path / "agent")
+    torch.testing.assert_close(TDMPC2.load(tmp_path / "agent").scale.value, agent.scale.value)
+    assert mt_agent(MIXED, steps=80).scale.value.shape == ()  # TD-MPC2's shared scale is the default
+    with pytest.raises(ValueError, match="q_scale must be 'shared' or 'task'"):
+        mt_agent(MIXED, q_scale="tasks")
+
+
 # ---------------------------------------------------------------------------------------------- the CLI
 def _cli(*args: str):
     return CliRunner().invoke(cli, list(args))

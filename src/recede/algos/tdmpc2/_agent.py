@@ -152,7 +152,7 @@ class TDMPC2(StepBudgetAgent):
             {"params": self.model.model_parameters(), "lr": c.lr},
         ], lr=c.lr)
         self.pi_optim = torch.optim.Adam(self.model.policy_parameters(), lr=c.lr, eps=1e-5)
-        self.scale = RunningScale(c.tau, device=self.device)
+        self.scale = RunningScale(c.tau, tasks=n if n > 1 and c.q_scale == "task" else 0, device=self.device)
         self.updates = 0
         self.nonfinite = 0  # rollouts with a non-finite return in every search so far
         self._final_eval_at = -1  # env steps at which the final evaluation ran (-1: not yet)
@@ -454,7 +454,7 @@ class TDMPC2(StepBudgetAgent):
         return (("optim", self.optim), ("pi_optim", self.pi_optim))
 
     def _saved_state(self) -> dict[str, Any]:
-        out = {"q_scale": float(self.scale.value), "discount": self.discount}
+        out = {"q_scale": self.scale.value.tolist(), "discount": self.discount}
         if len(self.tasks) > 1:
             out.update(tasks=list(self.tasks), discounts=list(self.discounts))
         return out
@@ -462,7 +462,11 @@ class TDMPC2(StepBudgetAgent):
     def _restore_state(self, state: dict[str, Any], resuming: bool) -> None:
         super()._restore_state(state, resuming)
         self._env_steps_at_load = int(state.get("env_steps", 0))
-        self.scale.value.fill_(float(state.get("q_scale", 1.0)))
+        saved = torch.as_tensor(state.get("q_scale", 1.0), dtype=self.scale.value.dtype)
+        if saved.shape != self.scale.value.shape:
+            raise ValueError(f"this checkpoint's Q scale has shape {tuple(saved.shape)}, the agent's "
+                             f"{tuple(self.scale.value.shape)} (config q_scale={self.config.q_scale!r})")
+        self.scale.value.copy_(saved)
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, env: Any = None, device: torch.device | str = "cpu") -> TDMPC2:

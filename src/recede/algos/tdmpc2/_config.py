@@ -97,6 +97,9 @@ class TDMPC2Config(RecipeConfig):
         action_mask: in a multi-task run of different action sizes, hold each task's padded action dims at zero in
             the policy, in MPPI's samples and in random seed actions (TD-MPC2); ``False`` is the ablation that
             leaves them free (the env ignores them).
+        q_scale: the scale of Q in the policy loss: ``"shared"`` (TD-MPC2's: one running 5–95 percentile range
+            over every task's samples) or ``"task"`` (one per task, so a sparse-reward task's Q is not divided by
+            a dense one's range). One-task runs: the same either way.
     """
 
     env: str
@@ -141,6 +144,7 @@ class TDMPC2Config(RecipeConfig):
     keep_every: int = 0
     task_dim: int | None = None
     action_mask: bool = True
+    q_scale: str = "shared"
 
     RECIPE: ClassVar[str] = "TD-MPC2"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
@@ -169,6 +173,8 @@ class TDMPC2Config(RecipeConfig):
                                  f"got {self.action_repeat!r}")
         if self.task_dim is not None and (not isinstance(self.task_dim, int) or self.task_dim < 0):
             raise ValueError(f"task_dim must be None or an int >= 0, got {self.task_dim!r}")
+        if self.q_scale not in ("shared", "task"):
+            raise ValueError(f"q_scale must be 'shared' or 'task', got {self.q_scale!r}")
         if not 0 <= self.policy_samples < self.samples:
             raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
         if not 0 < self.rho <= 1:

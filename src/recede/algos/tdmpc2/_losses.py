@@ -30,18 +30,36 @@ def _two_random(num_q: int, generator: torch.Generator | None) -> torch.Tensor:
 
 
 class RunningScale:
-    """TD-MPC2's scale of Q in the policy loss: an EMA (rate ``tau``) of the 5–95 percentile range."""
+    """TD-MPC2's scale of Q in the policy loss: an EMA (rate ``tau``) of the 5–95 percentile range.
 
-    def __init__(self, tau: float = 0.01, *, device: torch.device | str = "cpu") -> None:
+    ``tasks=0`` (TD-MPC2's): one scale ``value []`` for every sample. ``tasks=N``: one per task, ``value [N]``;
+    :meth:`update` and :meth:`__call__` then take each sample's ``task [B]``, and a task's scale moves only on
+    batches that hold that task's samples.
+    """
+
+    def __init__(self, tau: float = 0.01, *, tasks: int = 0, device: torch.device | str = "cpu") -> None:
         self.tau = tau
-        self.value = torch.ones((), device=device)
+        self.value = torch.ones((tasks,) if tasks else (), device=device)
 
-    def update(self, x: torch.Tensor) -> None:
+    @staticmethod
+    def _range(x: torch.Tensor) -> torch.Tensor:
         q = torch.quantile(x.detach().reshape(-1).float(), torch.tensor([0.05, 0.95], device=x.device))
-        self.value.lerp_((q[1] - q[0]).to(self.value), self.tau)
+        return q[1] - q[0]
 
-    def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        return x / self.value.clamp_min(1e-6)
+    def update(self, x: torch.Tensor, task: torch.Tensor | None = None) -> None:
+        """Move the scale towards the percentile range of ``x [B]`` (per task: of each task's entries)."""
+        if self.value.ndim == 0:
+            self.value.lerp_(self._range(x).to(self.value), self.tau)
+            return
+        if task is None:
+            raise ValueError("RunningScale(tasks=N).update needs each sample's task")
+        for i in torch.unique(task).tolist():
+            self.value[i].lerp_(self._range(x[task == i]).to(self.value), self.tau)
+
+    def __call__(self, x: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        """``x [..., B]`` divided by its scale (per task: by each sample's task's)."""
+        v = self.value if self.value.ndim == 0 else self.value[task]
+        return x / v.clamp_min(1e-6)
 
 
 def tdmpc2_losses(model: TDMPC2Model, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
@@ -99,7 +117,8 @@ def policy_loss(model: TDMPC2Model, zs: torch.Tensor, scale: RunningScale, *, rh
     """TD-MPC2's policy loss on detached latents ``zs [T+1, B, L]``: maximise scaled Q + entropy, ``ρ^t``-weighted.
 
     ``Q`` is the mean of two random heads at a reparameterised sample; its scale is the running 5–95
-    percentile range (updated here), so the entropy weight means the same on every task.
+    percentile range (updated here; one per task if ``scale`` has them), so the entropy weight means the same
+    on every task.
 
     A multi-task model takes ``task [B]``. With an action mask, the log-probability covers each task's own dims
     and its entropy term is weighted by ``A_task / A``: between tasks in the ratio of their action counts, as
@@ -111,10 +130,11 @@ def policy_loss(model: TDMPC2Model, zs: torch.Tensor, scale: RunningScale, *, rh
     weighted = log_prob if share is None else log_prob * share
     q1, q2 = model.q_values(zs, a, heads=_two_random(model.config.num_q, generator), task=task)
     q = (q1 + q2) / 2  # [T+1, B]
-    scale.update(q[0])
-    q = scale(q)
+    scale.update(q[0], task)
+    q = scale(q, task)
     w = rho ** torch.arange(zs.shape[0], device=zs.device, dtype=torch.float32)
     loss = ((entropy_coef * weighted - q).mean(1) * w).mean()
-    return loss, {"pi_loss": loss.detach(), "pi_entropy": -log_prob.detach().mean(), "q_scale": scale.value.clone()}
+    return loss, {"pi_loss": loss.detach(), "pi_entropy": -log_prob.detach().mean(),
+                  "q_scale": scale.value.detach().mean()}
 
 
