@@ -84,13 +84,14 @@ def seed_result(task: str, seed: int, run_dir: Path, closing: dict, *, preset: s
     with open(run_dir / "metrics.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     evals = [r for r in rows if r.get("kind") == "eval"]
-    final = ([r for r in evals if r.get("final") == "True"] or evals)[-1]
+    finals = [r for r in evals if r.get("final") == "True"]
+    final = (finals or evals)[-1]  # a run stopped before its end: its last periodic evaluation (``finished`` false)
     curve = [{"env_steps": int(r["env_steps"]), "eval_return": float(r["ret"])} for r in evals]
     mpc = [r for r in rows if r.get("kind") == "mpc"]
     record = read_json(run_dir / "sweep_result.json") if (run_dir / "sweep_result.json").is_file() else {}
     return {"task": task, "seed": seed, "steps": int(config["steps"]), "preset": preset, "variant": variant,
             "size": config["size"], "config": config,
-            "curve": curve, "final_eval_return": float(final["ret"]),
+            "curve": curve, "final_eval_return": float(final["ret"]), "finished": bool(finals),
             "final_eval_episodes": int(config["final_eval_episodes"]),
             "wall_s": round(float(closing["wall_s"]), 1) if "wall_s" in closing else None,
             "plan_ms": _median(mpc, "plan_ms"),
@@ -347,7 +348,9 @@ def report() -> None:
             finals = np.array([r["final_eval_return"] for r in runs])
             walls = [r["wall_s"] for r in runs if r.get("wall_s") is not None]
             steps = sorted({r["curve"][-1]["env_steps"] for r in runs})
-            print(f"| {task} | {variant or runs[0]['preset']} | {len(runs)} | {'–'.join(map(str, steps))} | "
+            name = (variant or runs[0]["preset"]) + ("" if all(r.get("finished", True) for r in runs)
+                                                     else " (unfinished: its last periodic evaluation)")
+            print(f"| {task} | {name} | {len(runs)} | {'–'.join(map(str, steps))} | "
                   f"{finals.mean():.0f} ± {finals.std():.0f} | {TARGETS[task]:.0f} | " + " | ".join(refs) +
                   f" | {np.mean(walls) if walls else float('nan'):.0f} | {runs[0]['plan_ms']} | "
                   f"{runs[0]['update_ms']} |")

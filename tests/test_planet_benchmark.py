@@ -43,7 +43,7 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
                            str(tmp_path)], env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads((tmp_path / "planet_swingup_s0.json").read_text())
-    assert KEYS <= set(res) and set(res) - KEYS == {"train_command", "variant", "size"}
+    assert KEYS <= set(res) and set(res) - KEYS == {"train_command", "variant", "size", "finished"}
     assert res["variant"] is None and res["size"] == "debug"
     run = Path(res["run_dir"])
     assert run == tmp_path / "runs" / "planet_swingup_sweep_s0" / "dmc_cartpole-swingup" / "default" / "seed-0"
@@ -52,6 +52,7 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
     assert "--eval-every 400 --eval-episodes 1 --set keep_every=400" in res["train_command"]
     assert [c["env_steps"] for c in res["curve"]] == [400, 800, 1200]
     assert res["curve"][-1]["eval_return"] == res["final_eval_return"] and res["final_eval_episodes"] == 1
+    assert res["finished"] is True
     assert res["config"]["eval_every"] == 400 and res["steps"] == 1200 and res["plan_ms"] > 0 and res["wall_s"] > 0
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["at1200", "at400", "at800", "latest"]
 
@@ -75,6 +76,18 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
     hand = json.loads((tmp_path / "planet_swingup_byhand_s0.json").read_text())
     assert hand["variant"] == "byhand" and hand["curve"] == res["curve"] and hand["wall_s"] is None
 
+    # a run stopped before its end (no final evaluation): its last periodic one, and it says so
+    cut = tmp_path / "cut"
+    shutil.copytree(run, cut)
+    lines = (cut / "metrics.csv").read_text().splitlines(keepends=True)
+    (cut / "metrics.csv").write_text("".join(lines[:-1]))  # the final evaluation's row is the last
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--from-run", str(cut), "--task", "swingup", "--seeds", "0",
+                           "--variant", "cut", "--results", str(tmp_path)], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    partial = json.loads((tmp_path / "planet_swingup_cut_s0.json").read_text())
+    assert partial["finished"] is False and partial["curve"] == res["curve"][:-1]
+
     # --report reads the result files as it read the old ones, the preset's row first
     bench = _module("planet_benchmark", SCRIPT)
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
@@ -82,4 +95,5 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
     table = capsys.readouterr().out
     row = f"| swingup | debug | 1 | 1200 | {res['final_eval_return']:.0f} ± 0 |"
     assert row in table and table.index(row) < table.index("| swingup | byhand | 1 | 1200 |")
+    assert "| swingup | cut (unfinished: its last periodic evaluation) | 1 | 800 |" in table
     assert (tmp_path / "planet_curves.png").stat().st_size > 10_000
