@@ -80,6 +80,37 @@ def test_eval_works_on_every_recipe(runs, name, tmp_path):
         assert len(record["returns"]) == 2 and all(0 < n <= 5 for n in record["lengths"])
 
 
+# a planning setting of each recipe, a value other than its debug preset's, and where the agent plans with it
+PLANNING = {
+    "pets": ("horizon", 3, lambda a: a.planner.horizon),
+    "tdmpc2": ("samples", 24, lambda a: a.planners[0].samples),
+    "muzero-cartpole": ("eval_simulations", 7, lambda a: a.config.eval_simulations),
+    "planet": ("horizon", 2, lambda a: a.planner.horizon),
+}
+
+
+@pytest.mark.parametrize("name", list(PLANNING))
+def test_eval_plans_with_another_search_setting_and_refuses_a_model_one(runs, name):
+    from recede.algos import PlanningError, load_agent
+
+    run, _ = runs[name]
+    setting, value, planned = PLANNING[name]
+    saved = load_agent(run)
+    assert planned(saved) != value
+    assert planned(load_agent(run, planning={setting: value})) == value
+    code, text, record = _invoke(["eval", str(run), "--episodes", "1", "--max-steps", "3",
+                                  "--set", f"{setting}={value}"])
+    assert code == 0, text
+    assert record["planning"] == {setting: value} and len(record["returns"]) == 1
+    # a setting the weights were trained with, an unknown one and a bad value: one usage error naming --set
+    for pair, words in (("lr=0.5", ("'lr'", "cannot change", setting)), ("no_such=1", ("'no_such'", "no setting")),
+                        (f"{setting}=0", (setting, ">= 1"))):
+        code, text, _ = _invoke(["eval", str(run), "--episodes", "1", "--set", pair])
+        assert code == 2 and "--set" in text and all(w in text for w in words), (pair, text)
+    with pytest.raises(PlanningError, match="lr"):
+        load_agent(run, planning={"lr": 0.5})
+
+
 def test_play_a_board_game_run_and_bad_input_says_what_to_type(runs):
     run, _ = runs["muzero-ttt"]
     code, text, record = _invoke(["play", str(run)], input="abc\n12\n" + "\n".join(str(i) for i in range(1, 10)))

@@ -1,12 +1,12 @@
 """Published systems as recipes that compose models, objectives, planners and control (PETS, ...)."""
 
 from recede.algos._agent import Agent, EvalResult, NonFiniteLossError
-from recede.algos._config import RecipeConfig, ResumeError, resume_config
+from recede.algos._config import PlanningError, RecipeConfig, ResumeError, resume_config
 from recede.algos._pets import PETS, PRESETS, PETSConfig, pets_preset
 from recede.algos._run import RunDir, load_agent, recipe_names, register_recipe
 
-__all__ = ["Agent", "EvalResult", "NonFiniteLossError", "RecipeConfig", "ResumeError", "resume_config", "PETS",
-           "PETSConfig", "pets_preset", "PRESETS", "RunDir", "load_agent", "register_recipe", "recipe_names"]
+__all__ = ["Agent", "EvalResult", "NonFiniteLossError", "PlanningError", "RecipeConfig", "ResumeError", "resume_config",
+           "PETS", "PETSConfig", "pets_preset", "PRESETS", "RunDir", "load_agent", "register_recipe", "recipe_names"]
 
 from recede.algos.tdmpc2 import (  # noqa: E402
     TDMPC2,

@@ -8,6 +8,11 @@ so a bad value fails at once with its name instead of deep inside an optimiser.
 Resuming a run keeps its settings. :func:`resume_config` applies what a user gives on resume when it is a
 budget (``RESUMABLE``: episodes, steps, minutes, evaluation size) and refuses any other change with one
 error naming the setting, the saved value and the given one. Nothing is dropped silently.
+
+A trained agent may search differently from how it was trained: :meth:`RecipeConfig.with_planning` applies the
+settings that decide only how a loaded agent plans (``PLANNING``: the search's horizon, samples, iterations, ...;
+``load_agent(run, planning={...})``, ``recede eval RUN --set horizon=6``) and refuses any setting of the model
+or of training, which the saved weights were made with.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import dataclasses
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
-__all__ = ["RecipeConfig", "ResumeError", "resume_config"]
+__all__ = ["PlanningError", "RecipeConfig", "ResumeError", "resume_config"]
 
 _KINDS: dict[str, type | tuple[type, ...]] = {"int": int, "float": float, "bool": bool, "str": str, "dict": dict,
                                               "list": (list, tuple), "tuple": (list, tuple)}
@@ -31,16 +36,22 @@ class ResumeError(ValueError):
                          f"keeps its settings (only {', '.join(resumable)} can change): drop it, or start a new run")
 
 
+class PlanningError(ValueError):
+    """A planning setting given to a loaded agent is not one (``PLANNING``) or has a bad value."""
+
+
 @dataclasses.dataclass(frozen=True)
 class RecipeConfig:
     """Base of every recipe's settings (kept in the run's ``config.json``).
 
     Subclasses declare fields with plain annotations and may override :meth:`validate` for ranges;
-    ``RESUMABLE`` names the budgets a resumed run may change; ``RECIPE`` names the recipe in errors.
+    ``RESUMABLE`` names the budgets a resumed run may change; ``PLANNING`` the settings a loaded agent may plan
+    with instead of its saved ones; ``RECIPE`` names the recipe in errors.
     """
 
     RECIPE: ClassVar[str] = "recipe"
     RESUMABLE: ClassVar[tuple[str, ...]] = ()
+    PLANNING: ClassVar[tuple[str, ...]] = ()
 
     def __post_init__(self) -> None:
         self._check_types()
@@ -84,6 +95,21 @@ class RecipeConfig:
         if unknown:
             raise ValueError(f"unknown {self.RECIPE} settings {unknown}; valid: {', '.join(self.field_names())}")
         return dataclasses.replace(self, **changes)
+
+    def with_planning(self, changes: Mapping[str, Any] | None) -> Any:
+        """A copy that plans with ``changes`` (names of ``PLANNING``, checked like any setting); a setting of the
+        model or of training, or a bad value, raises :class:`PlanningError` naming it."""
+        if not changes:
+            return self
+        other = sorted(set(changes) - set(self.PLANNING))
+        if other:
+            kind = "a setting" if other[0] in self.field_names() else "no setting"
+            raise PlanningError(f"{other[0]!r} is {kind} of {self.RECIPE} that a trained agent cannot change; it may "
+                                f"plan with other {', '.join(self.PLANNING)}")
+        try:
+            return dataclasses.replace(self, **changes)
+        except ValueError as e:
+            raise PlanningError(str(e)) from None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

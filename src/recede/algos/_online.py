@@ -13,7 +13,7 @@ from __future__ import annotations
 import abc
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -125,11 +125,12 @@ class OnlineAgent(Agent):
         return rows
 
     @classmethod
-    def _load_saved(cls, path: str | os.PathLike, **kwargs: Any) -> Any:
+    def _load_saved(cls, path: str | os.PathLike, *, planning: Mapping[str, Any] | None = None, **kwargs: Any) -> Any:
         """:meth:`load`'s body: the agent saved in ``path`` (or a run's latest checkpoint), built with
-        ``kwargs``; it plans exactly as the saved one did after ``reset()``."""
+        ``kwargs``; it plans exactly as the saved one did after ``reset()``, or with the ``planning`` settings
+        (:meth:`RecipeConfig.with_planning`) changed."""
         tensors, state = read_saved_agent(path, cls.algo)
-        agent = cls(config=cls.config_cls.from_dict(state["config"]), **kwargs)
+        agent = cls(config=cls.config_cls.from_dict(state["config"]).with_planning(planning), **kwargs)
         agent._load_tensors(tensors, state, with_optim=False)
         agent.reset()
         return agent

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -101,6 +101,8 @@ class PETSConfig(RecipeConfig):
 
     RECIPE: ClassVar[str] = "PETS"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("episodes",)
+    PLANNING: ClassVar[tuple[str, ...]] = ("planner", "horizon", "samples", "iterations", "planner_elites", "particles",
+                                           "discount", "uncertainty_penalty", "precision")
 
     def validate(self) -> None:
         self.check_positive_ints(self, "episodes", "members", "elites", "hidden", "layers", "max_epochs", "batch_size",
@@ -362,13 +364,14 @@ class PETS(OnlineAgent):
         return rebuilt
 
     @classmethod
-    def load(cls, path: str | os.PathLike, *, env: Any = None) -> PETS:
+    def load(cls, path: str | os.PathLike, *, env: Any = None, planning: Mapping[str, Any] | None = None) -> PETS:
         """Rebuild an agent saved with :meth:`save`, or the latest checkpoint of a run directory.
 
-        The agent plans exactly as the saved one did after ``reset()``. ``env`` defaults to a fresh
-        ``recede.envs.make`` of the saved task.
+        The agent plans exactly as the saved one did after ``reset()``, or with the ``planning`` settings changed
+        (``PETSConfig.PLANNING``: ``{"samples": 1000}``). ``env`` defaults to a fresh ``recede.envs.make`` of the
+        saved task.
         """
-        return cls._load_saved(path, env=env)
+        return cls._load_saved(path, env=env, planning=planning)
 
 
 def _load_run(path: str | os.PathLike, **kwargs: Any) -> PETS:

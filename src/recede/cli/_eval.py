@@ -1,5 +1,6 @@
 """``recede eval RUN_DIR``: replay any recipe's saved agent in its run's own env settings, report its returns
-(board games: games against the expert as first and as second player), optionally write a GIF."""
+(board games: games against the expert as first and as second player), optionally write a GIF; ``--set`` plans
+with other search settings than the saved ones (a longer horizon, more samples) without retraining."""
 
 from __future__ import annotations
 
@@ -23,18 +24,28 @@ __all__ = ["eval_cmd"]
 @click.option("--checkpoint", default=None, metavar="NAME",
               help="One of the run's checkpoints (default latest; at10000: the one kept at 10 000 env steps, see the "
                    "keep_every setting).")
+@click.option("--set", "set_", metavar="NAME=VALUE", multiple=True,
+              help="Plan with another search setting than the saved one, repeatable: --set horizon=6 --set "
+                   "samples=1000 (the recipe's planning settings only; values read as JSON, else text).")
 def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_steps: int | None, threads: int,
-             task_name: str | None, checkpoint: str | None) -> None:
+             task_name: str | None, checkpoint: str | None, set_: tuple[str, ...]) -> None:
     """Replay the agent saved in RUN_DIR (its latest checkpoint, or --checkpoint) and report episode returns (a
-    multi-task run: of one --task)."""
+    multi-task run: of one --task); --set NAME=VALUE plans with other search settings (horizon, samples, ...)."""
     from gymnasium.error import DependencyNotInstalled
 
     from recede._io import UnsafeCheckpointError
-    from recede.algos import load_agent
+    from recede._settings import parse_settings
+    from recede.algos import PlanningError, load_agent
 
     set_threads(threads)
     try:
-        agent = load_agent(run_dir, checkpoint=checkpoint)
+        planning = parse_settings(set_)
+    except ValueError as e:
+        raise click.UsageError(str(e)) from None
+    try:
+        agent = load_agent(run_dir, checkpoint=checkpoint, planning=planning)
+    except PlanningError as e:
+        raise click.UsageError(f"--set: {e}") from None
     except (FileNotFoundError, ValueError, KeyError, UnsafeCheckpointError) as e:
         flag = "--checkpoint" if checkpoint is not None and "checkpoint" in str(e) else "RUN_DIR"
         raise click.UsageError(f"{flag}: {e}") from None
@@ -71,4 +82,5 @@ def eval_cmd(run_dir: str, episodes: int, seed: int, video: str | None, max_step
             click.echo(f"episode {i + 1}: return {r:.1f} ({n} steps)", err=True)
     emit_json({"command": "eval", "run_dir": run_dir, "algo": agent.algo, "env": agent.env_name, **res.to_dict(),
                "seed": seed, **({"task": task_name} if task_name is not None else {}),
-               **({"checkpoint": checkpoint} if checkpoint is not None else {})})
+               **({"checkpoint": checkpoint} if checkpoint is not None else {}),
+               **({"planning": planning} if planning else {})})

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -398,17 +398,19 @@ class MuZero(Agent):
         self.rng.bit_generator.state = state["rng"]
 
     @classmethod
-    def load(cls, path: str | os.PathLike, **_: Any) -> MuZero:
-        """Rebuild a trained agent from a run directory or a checkpoint folder (no training state needed)."""
+    def load(cls, path: str | os.PathLike, *, planning: Mapping[str, Any] | None = None, **_: Any) -> MuZero:
+        """Rebuild a trained agent from a run directory or a checkpoint folder (no training state needed); it
+        searches as saved, or with the ``planning`` settings changed (``MuZeroConfig.PLANNING``:
+        ``{"eval_simulations": 200}``)."""
         tensors, state = read_saved_agent(path, cls.algo)
-        agent = cls(config=MuZeroConfig.from_dict(state["config"]))
+        agent = cls(config=MuZeroConfig.from_dict(state["config"]).with_planning(planning))
         agent._load_state(tensors, state)
         agent.net.eval()
         return agent
 
 
-def _load_run(path: str | os.PathLike, **_: Any) -> MuZero:
-    return MuZero.load(path)
+def _load_run(path: str | os.PathLike, **kwargs: Any) -> MuZero:
+    return MuZero.load(path, **kwargs)
 
 
 register_recipe("muzero", _load_run)

@@ -94,6 +94,7 @@ class MuZeroConfig(RecipeConfig):
 
     RECIPE: ClassVar[str] = "MuZero"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("env_steps", "max_minutes", "report_every", "eval_games")
+    PLANNING: ClassVar[tuple[str, ...]] = ("eval_simulations", "search", "max_considered_actions")
 
     def validate(self) -> None:
         if self.search not in ("gumbel", "muzero"):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -220,10 +221,12 @@ class PlaNet(StepBudgetAgent):
             self.nonfinite = int(state.get("nonfinite", 0))
 
     @classmethod
-    def load(cls, path: str | os.PathLike, *, device: torch.device | str = "cpu") -> PlaNet:
+    def load(cls, path: str | os.PathLike, *, device: torch.device | str = "cpu",
+             planning: Mapping[str, Any] | None = None) -> PlaNet:
         """Rebuild an agent saved with :meth:`save`, or the latest checkpoint of a run directory; it plans
-        exactly as the saved one did after ``reset()``."""
-        return cls._load_saved(path, device=device)
+        exactly as the saved one did after ``reset()``, or with the ``planning`` settings changed
+        (``PlaNetConfig.PLANNING``: ``{"horizon": 6}``)."""
+        return cls._load_saved(path, device=device, planning=planning)
 
 
 def _load_run(path: str | os.PathLike, **kwargs: Any) -> PlaNet:

@@ -94,6 +94,8 @@ class PlaNetConfig(RecipeConfig):
     RECIPE: ClassVar[str] = "PlaNet"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
                                             "checkpoint_every", "keep_every", "image_every")
+    PLANNING: ClassVar[tuple[str, ...]] = ("horizon", "samples", "iterations", "elites", "warm_start", "sample_prior",
+                                           "precision")
 
     @property
     def image_size(self) -> int:

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -469,12 +469,14 @@ class TDMPC2(StepBudgetAgent):
         self.scale.value.copy_(saved)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, *, env: Any = None, device: torch.device | str = "cpu") -> TDMPC2:
+    def load(cls, path: str | os.PathLike, *, env: Any = None, device: torch.device | str = "cpu",
+             planning: Mapping[str, Any] | None = None) -> TDMPC2:
         """Rebuild an agent saved with :meth:`save`, or the latest checkpoint of a run directory.
 
-        The agent plans exactly as the saved one did after ``reset()``.
+        The agent plans exactly as the saved one did after ``reset()``, or with the ``planning`` settings changed
+        (``TDMPC2Config.PLANNING``: ``{"horizon": 5, "samples": 1024}``).
         """
-        return cls._load_saved(path, env=env, device=device)
+        return cls._load_saved(path, env=env, device=device, planning=planning)
 
 
 class TDMPC2Task(Agent):

@@ -149,6 +149,8 @@ class TDMPC2Config(RecipeConfig):
     RECIPE: ClassVar[str] = "TD-MPC2"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
                                             "checkpoint_every", "keep_every", "max_minutes")
+    PLANNING: ClassVar[tuple[str, ...]] = ("horizon", "samples", "policy_samples", "elites", "iterations",
+                                           "temperature", "execute", "precision", "compile")
 
     def validate(self) -> None:
         if self.size not in TDMPC2_SIZES:
