@@ -3,6 +3,7 @@
     python benchmarks/sweep_overhead.py                         # Ray and the local pool -> results/sweep_overhead.json
     python benchmarks/sweep_overhead.py --executors local       # the local pool only (no Ray installed)
     python benchmarks/sweep_overhead.py --quick --results /tmp  # smoke: 2 short runs, nothing to read into
+    python benchmarks/sweep_overhead.py --ray-processes 20      # where Ray's share goes: its processes' CPU seconds
 
 One run is ``recede train pets --env cartpole-balance --preset debug --episodes N --threads 1 --no-tensorboard``,
 the very command a sweep launches for each of its runs, timed as a child process from launch to exit (torch's
@@ -17,6 +18,12 @@ from the call to its return (Ray's start-up and shut-down included). Reported pe
 The ratio is only meaningful when one run is much longer than Ray's start-up (a few seconds): ``--episodes`` sets
 it (default 50: about 20 s a run on one quiet core); one run alone is timed twice and the faster kept. Time it on
 a quiet machine: on a busy one every figure grows.
+
+``--ray-processes S`` says where Ray's share goes (Linux: it reads ``/proc``): it starts Ray as a sweep does
+(``recede.sweep``'s Ray executor, 2 workers), runs one no-op task per worker, and reports the CPU seconds each of the
+processes Ray started has used by then (its start-up), what they use in ``S`` idle seconds after, and the wall
+time of the executor's ``init`` and ``close``. CPU seconds, unlike walls, hardly depend on how busy the machine is.
+On 2 cores every CPU second Ray's processes spend while the runs go is about half a second of the sweep's wall.
 """
 
 from __future__ import annotations
@@ -72,6 +79,62 @@ def sweep(executor: str, runs: int, workers: int, episodes: int, out: Path) -> d
             "overhead_vs_children_s": round(wall - sum(children) / workers, 2)}
 
 
+def _descendants_cpu() -> dict[int, tuple[float, str]]:
+    """``{pid: (CPU seconds used, name)}`` of every process below this one (Linux ``/proc``)."""
+    import os
+
+    tick = os.sysconf("SC_CLK_TCK")
+    rows: dict[int, tuple[int, float, str]] = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{d}/stat").read_text()
+            argv = Path(f"/proc/{d}/cmdline").read_bytes().decode(errors="replace").split("\0")
+        except OSError:
+            continue
+        f = stat.rsplit(")", 1)[1].split()  # after "pid (comm)": state, ppid, ..., utime stime (fields 14, 15)
+        name = next((w.rsplit("/", 1)[-1] for w in argv if w.startswith("ray::") or w.endswith(".py")),
+                    argv[0].rsplit("/", 1)[-1])
+        rows[int(d)] = (int(f[1]), (int(f[11]) + int(f[12])) / tick, name)
+    out: dict[int, tuple[float, str]] = {}
+    frontier = {os.getpid()}
+    while frontier:
+        frontier = {pid for pid, r in rows.items() if r[0] in frontier and pid not in out}
+        out.update({pid: (rows[pid][1], rows[pid][2]) for pid in frontier})
+    return out
+
+
+def ray_processes(idle_s: float, workers: int = 2) -> dict:
+    """Ray's own processes under a sweep's executor: CPU seconds of start-up and of ``idle_s`` idle seconds,
+    and the executor's start-up and close walls (and this driver's CPU seconds to import Ray and start it)."""
+    c0 = time.process_time()
+    import ray
+
+    from recede.sweep._executors import RayExecutor
+
+    ex = RayExecutor(workers=workers)
+    driver_cpu = time.process_time() - c0
+    try:
+        noop = ray.remote(num_cpus=1)(lambda: None)
+        ray.get([noop.remote() for _ in range(workers)])
+        start = _descendants_cpu()
+        time.sleep(idle_s)
+        idle = _descendants_cpu()
+    finally:
+        t0 = time.perf_counter()
+        ex.close()
+        close_s = time.perf_counter() - t0
+    procs = sorted(({"name": name, "startup_cpu_s": round(start.get(pid, (0.0,))[0], 2),
+                     "idle_cpu_s": round(cpu - start.get(pid, (0.0,))[0], 2)} for pid, (cpu, name) in idle.items()),
+                   key=lambda r: -r["startup_cpu_s"])
+    startup, idle_total = sum(r["startup_cpu_s"] for r in procs), sum(r["idle_cpu_s"] for r in procs)
+    return {"workers": workers, "init_s": round(ex.startup_s, 2), "close_s": round(close_s, 2),
+            "driver_startup_cpu_s": round(driver_cpu, 2),
+            "startup_cpu_s": round(startup, 2), "idle_s": idle_s, "idle_cpu_s": round(idle_total, 2),
+            "idle_cores": round(idle_total / idle_s, 4), "processes": procs}
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--executors", default="ray,local", help="comma-separated: ray, local")
@@ -80,7 +143,24 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--episodes", type=int, default=50, help="episodes per run (sets one run's length)")
     p.add_argument("--quick", action="store_true", help="smoke mode: 2 runs of 2 episodes")
     p.add_argument("--results", type=Path, default=RESULTS, help="where sweep_overhead[_quick].json goes")
+    p.add_argument("--ray-processes", type=float, default=None, metavar="S",
+                   help="only measure Ray's own processes: CPU seconds of start-up and of S idle seconds "
+                        "-> sweep_overhead_ray_processes.json")
     a = p.parse_args(argv)
+    if a.ray_processes is not None:
+        if a.ray_processes <= 0:
+            p.error(f"--ray-processes: idle seconds must be > 0, got {a.ray_processes}")
+        res = ray_processes(a.ray_processes, a.workers)
+        for r in res["processes"]:
+            print(f"{r['name']:<28} start-up {r['startup_cpu_s']:5.2f} CPU s   idle {r['idle_cpu_s']:5.2f} CPU s")
+        print(f"Ray: init {res['init_s']} s, close {res['close_s']} s; its processes used {res['startup_cpu_s']} CPU s "
+              f"to start (this driver {res['driver_startup_cpu_s']} more) and {res['idle_cores']} cores idle",
+              flush=True)
+        res = {"command": "python benchmarks/sweep_overhead.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+               **res, "provenance": provenance("ray")}
+        a.results.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(a.results / "sweep_overhead_ray_processes.json", res)
+        return res
     if a.quick:
         a.runs, a.episodes = 2, 2
     executors = [e.strip() for e in a.executors.split(",") if e.strip()]

@@ -308,6 +308,20 @@ def test_sweep_overhead_benchmark_runs_in_its_quick_mode(tmp_path):
     assert data["provenance"]["versions"]["torch"]
 
 
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_sweep_overhead_benchmark_accounts_for_rays_processes(tmp_path):
+    pytest.importorskip("ray")
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "sweep_overhead.py"
+    proc = subprocess.run([sys.executable, str(script), "--ray-processes", "1", "--results", str(tmp_path)],
+                          env=_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    data = json.loads((tmp_path / "sweep_overhead_ray_processes.json").read_text())
+    names = [r["name"] for r in data["processes"]]
+    assert "raylet" in names and sum(n.startswith("ray::") for n in names) >= 2  # the node and its workers
+    assert data["startup_cpu_s"] == pytest.approx(sum(r["startup_cpu_s"] for r in data["processes"]), abs=0.05)
+    assert data["startup_cpu_s"] > 0 and data["idle_cpu_s"] >= 0 and data["init_s"] > 0 and data["close_s"] > 0
+
+
 def test_the_documented_sweep_file_is_a_valid_sweep():
     import re
 
