@@ -4,6 +4,7 @@
     python benchmarks/planet.py --report        # table + PNG against the published pixel curves
     python benchmarks/planet.py --speed         # ms per planning step and per update (small; --preset to change)
     python benchmarks/planet.py --trust RUN_DIR # predicted vs real reward, k = 1..50 steps open-loop
+    python benchmarks/planet.py --horizons RUN_DIR --checkpoints at30000,latest   # the same weights planned H ahead
     python benchmarks/planet.py --offline RUN_DIR --variant fn1 --set free_nats=1   # a model setting, offline
 
 The seeds train as a ``recede sweep`` (``recede.sweep``): each is ``recede train planet --env dmc:cartpole-TASK
@@ -210,6 +211,57 @@ def trust(run_dir: str, episodes: int, horizon: int) -> dict:
     return res
 
 
+HORIZONS_SEED = 4_000_000  # reset seeds of --horizons' episodes (+ i): none of training's evaluations used them
+
+
+def horizons(run_dir: Path, plan_horizons: list[int], checkpoints: list[str], episodes: int) -> dict:
+    """The planner's side of the trust horizon: each of ``run_dir``'s ``checkpoints`` evaluated noise-free with CEM
+    planning ``plan_horizons`` steps ahead (``load_agent(..., planning={"horizon": H})``: the same weights, no
+    retraining), ``episodes`` episodes each on the same fresh resets (seeds ``HORIZONS_SEED + i``)."""
+    from recede.algos import load_agent
+
+    saved = read_json(run_dir / "config.json")["config"]
+    out: dict = {"run_dir": str(run_dir), "trained_horizon": saved["horizon"], "episodes": episodes,
+                 "eval_seed": HORIZONS_SEED, "plan_horizons": plan_horizons, "checkpoints": {}}
+    for ck in checkpoints:
+        rows = {}
+        for h in plan_horizons:
+            agent = load_agent(run_dir, checkpoint=None if ck == "latest" else ck, planning={"horizon": h})
+            t0 = time.perf_counter()
+            res = agent.evaluate(episodes, seed=HORIZONS_SEED)
+            wall = time.perf_counter() - t0
+            rows[str(h)] = {"mean": round(float(np.mean(res.returns)), 2), "std": round(float(np.std(res.returns)), 2),
+                            "returns": [round(float(r), 2) for r in res.returns],
+                            "ms_per_action": round(1000 * wall / max(sum(res.lengths), 1), 1)}
+            print(f"{ck} H {h:>2}: {rows[str(h)]['mean']:7.1f} ± {rows[str(h)]['std']:5.1f} "
+                  f"({rows[str(h)]['ms_per_action']} ms per action)", flush=True)
+        out["checkpoints"][ck] = rows
+    out.update(command=" ".join(sys.argv), provenance=provenance())
+    atomic_write_json(RESULTS / f"planet_horizons_{run_dir.name}.json", out)
+    _plot_horizons(out, RESULTS / f"planet_horizons_{run_dir.name}.png")
+    return out
+
+
+def _plot_horizons(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    for ck, rows in res["checkpoints"].items():
+        hs = [int(h) for h in rows]
+        ax.errorbar(hs, [rows[str(h)]["mean"] for h in hs], yerr=[rows[str(h)]["std"] for h in hs], marker="o",
+                    capsize=3, label=ck)
+    ax.axvline(res["trained_horizon"], color="grey", lw=0.8, ls="--", label="trained with")
+    ax.set(xlabel="CEM planning horizon H (agent steps)", ylabel=f"return ({res['episodes']} episodes, ± std)")
+    ax.legend(fontsize=7)
+    ax.set_title(f"{Path(res['run_dir']).name}: the same weights planned H steps ahead", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def offline(run_dir: Path, variant: str, settings: list[str], updates: int, held_out: int, horizon: int) -> dict:
     """A fresh RSSM of ``run_dir``'s config with ``settings`` changed, trained ``updates`` times on the run's replay
     less its last ``held_out`` episodes, then its trust horizon on those: one data set, the model's settings alone
@@ -393,6 +445,13 @@ def main() -> None:
     p.add_argument("--speed", action="store_true")
     p.add_argument("--speed-env", default="dmc:cartpole-swingup")
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--horizons", type=Path, default=None, metavar="RUN_DIR",
+                   help="evaluate RUN_DIR's --checkpoints with CEM planning each of --plan-horizons steps ahead (no "
+                        "retraining) -> planet_horizons_RUN.{json,png}")
+    p.add_argument("--plan-horizons", default="2,4,6,8,12", help="with --horizons: comma-separated horizons")
+    p.add_argument("--checkpoints", default="latest", help="with --horizons: comma-separated checkpoint names "
+                   "(latest, at30000, ...)")
+    p.add_argument("--horizon-episodes", type=int, default=5, help="with --horizons: episodes per point")
     p.add_argument("--trust", metavar="RUN_DIR")
     p.add_argument("--trust-episodes", type=int, default=5)
     p.add_argument("--horizon", type=int, default=50)
@@ -407,6 +466,17 @@ def main() -> None:
         return report()
     if a.speed:
         res = speed(a.preset, a.speed_env, a.repeats)
+    elif a.horizons:
+        try:
+            hs = [int(h) for h in a.plan_horizons.split(",") if h.strip()]
+        except ValueError:
+            p.error(f"--plan-horizons: comma-separated ints, got {a.plan_horizons!r}")
+        if not hs or min(hs) < 1:
+            p.error(f"--plan-horizons: horizons >= 1, got {a.plan_horizons!r}")
+        res = horizons(a.horizons, hs, [c.strip() for c in a.checkpoints.split(",") if c.strip()],
+                       a.horizon_episodes)
+        res = {k: v for k, v in res.items() if k != "checkpoints"} | {"checkpoints": {
+            ck: {h: r["mean"] for h, r in rows.items()} for ck, rows in res["checkpoints"].items()}}
     elif a.trust:
         res = trust(a.trust, a.trust_episodes, a.horizon)
     elif a.offline:

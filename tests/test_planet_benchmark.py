@@ -97,3 +97,23 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
     assert row in table and table.index(row) < table.index("| swingup | byhand | 1 | 1200 |")
     assert "| swingup | cut (unfinished: its last periodic evaluation) | 1 | 800 |" in table
     assert (tmp_path / "planet_curves.png").stat().st_size > 10_000
+
+    # --horizons: the same weights planned H steps ahead, each checkpoint on the same fresh resets; the trained
+    # horizon gives exactly what the agent as saved gives on those resets
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--horizons", str(run), "--checkpoints", "at400,latest",
+                           "--plan-horizons", "3,6", "--horizon-episodes", "1", "--results", str(tmp_path)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    hz = json.loads((tmp_path / f"planet_horizons_{run.name}.json").read_text())
+    trained = res["config"]["horizon"]
+    assert trained == 6 and hz["trained_horizon"] == 6 and hz["plan_horizons"] == [3, 6]
+    assert list(hz["checkpoints"]) == ["at400", "latest"]
+    for rows in hz["checkpoints"].values():
+        assert list(rows) == ["3", "6"]
+        assert all(len(r["returns"]) == 1 and r["ms_per_action"] > 0 for r in rows.values())
+    as_saved = load_agent(run).evaluate(1, seed=bench.HORIZONS_SEED).returns[0]
+    assert hz["checkpoints"]["latest"]["6"]["returns"][0] == pytest.approx(as_saved, abs=0.01)
+    assert (tmp_path / f"planet_horizons_{run.name}.png").stat().st_size > 5_000
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--horizons", str(run), "--plan-horizons", "0,x"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--plan-horizons" in proc.stderr
