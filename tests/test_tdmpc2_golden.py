@@ -68,13 +68,19 @@ def _record(env_name: str) -> dict:
     env = agent.make_env()
     obs, _ = env.reset(seed=5)
     agent.reset(0)
-    plans = []
+    plans, elites = [], []
+    agent.mpc.planner.callback = lambda i, info: elites.append(info["returns"].detach().clone())
     for _ in range(3):
+        elites.clear()
         result = agent.mpc.plan(np.asarray(obs, dtype=np.float32))
+        last = elites[-1]  # the elites' returns in the search's last iteration
+        spread = float((last.max() - last.min()) / last.abs().mean().clamp_min(1e-12))
         explored = agent.act(obs, explore=True)
         plans.append({"actions": _values(result.actions), "predicted_return": _values(result.predicted_return),
-                      "std": _values(result.plan.state.std), "explored": explored.astype(float).tolist()})
+                      "std": _values(result.plan.state.std), "explored": explored.astype(float).tolist(),
+                      "elite_spread": spread})
         obs, *_ = env.step(explored)
+    agent.mpc.planner.callback = None
     return {"problem": f"TDMPC2 debug preset on {env_name}, seed 0, 40 agent steps, seed_steps=40, "
                        "max_episode_steps=20",
             "parameters": params, "initial": initial, "first_row_losses": row, "updates": updates,
@@ -107,19 +113,28 @@ def _compare(got, want, where: str) -> None:
 
 
 FLAT = 1e-5  # a plan whose predicted return is this small searched a flat objective (a reward head still at ~0)
+TIED = 1e-2  # ... and so did one whose elites' returns span less than this fraction of their size
 
 
 def _well_posed(record: dict, golden: dict) -> tuple[dict, dict]:
-    """``record`` and ``golden`` without the actions of plans that searched a flat objective (nor the evaluation
-    that acts by such plans).
+    """``record`` and ``golden`` without the actions of plans that searched a flat objective, nor of the plans
+    after one (they start from its warm start, in the state its action reached), nor the evaluation that acts by
+    such plans.
 
     After 80 random env steps reacher-easy's sparse reward has never been seen, so its reward and Q heads predict
-    ~1e-7 everywhere and MPPI's elites are picked by rounding noise: those plans' actions differ between CPUs with
-    the same code (they did between two machines of this project), and so does the return of an evaluation made of
-    them. Their shapes and predicted returns are still compared, and so is everything else (parameters, model
-    outputs, losses, the final evaluation of the training run)."""
+    ~1e-7 everywhere (``FLAT``); after 40 updates cartpole-balance's heads predict nearly the same return for every
+    sequence, its 8 elites within 0.03-0.06 % of each other (``TIED``, measured on ``record``'s machine), and MPPI's
+    weights are all but uniform. Either way the elites are picked by rounding: those plans' actions differ between
+    CPUs with the same code (reacher's between two machines of this project, balance's third plan between two AMD
+    EPYC machines of one torch build), and so does the return of an evaluation made of them. Their shapes and
+    predicted returns are still compared, and so is everything else (parameters, model outputs, losses, the final
+    evaluation of the training run)."""
+    spreads = [plan.pop("elite_spread") for plan in record.get("plans", [])]
+    for plan in golden.get("plans", []):  # a file regenerated with the spreads holds them too: this machine's decide
+        plan.pop("elite_spread", None)
     flat = [i for i, plan in enumerate(golden.get("plans", []))
-            if max(abs(v) for v in plan["predicted_return"]["values"]) < FLAT]
+            if max(abs(v) for v in plan["predicted_return"]["values"]) < FLAT or spreads[i] < TIED]
+    flat = list(range(flat[0], len(spreads))) if flat else []
 
     def strip(rec: dict) -> dict:
         plans = [{k: ({"shape": v["shape"], "values": []} if i in flat and k in ("actions", "std") else v)
