@@ -104,8 +104,8 @@ class RecipeConfig:
         other = sorted(set(changes) - set(self.PLANNING))
         if other:
             kind = "a setting" if other[0] in self.field_names() else "no setting"
-            raise PlanningError(f"{other[0]!r} is {kind} of {self.RECIPE} that a trained agent cannot change; it may "
-                                f"plan with other {', '.join(self.PLANNING)}")
+            raise PlanningError(f"{other[0]!r} is {kind} of {self.RECIPE} that a trained agent cannot change; the "
+                                f"settings it can plan with instead of its saved ones: {', '.join(self.PLANNING)}")
         try:
             return dataclasses.replace(self, **changes)
         except ValueError as e:

@@ -257,7 +257,7 @@ def load_agent(run_dir: str | os.PathLike, *, checkpoint: str | None = None, **k
     ``checkpoint``: one of the run's checkpoints by name (``"latest"``, the default; ``"at10000"``: the one kept
     at 10 000 env steps, see ``keep_every``); the agent then holds no replay data. ``planning={"horizon": 6}``
     plans with other search settings than the saved ones (the recipe config's ``PLANNING``; any other raises
-    ``ValueError`` naming it).
+    :class:`PlanningError` naming it).
     """
     path = Path(run_dir)
     if not (path / CONFIG).is_file():
