@@ -301,6 +301,22 @@ def test_multitask_save_load_plans_the_same_and_a_task_agent_acts_in_its_own_siz
         assert mine.evaluate(1, seed=3) == agent.evaluate(1, seed=3, task=name)
 
 
+def test_each_tasks_std_floor_falls_with_its_own_env_steps_and_a_loaded_agent_continues_it(tmp_path):
+    agent = mt_agent(MIXED, std_min_start=0.5, std_min=0.1, std_min_decay_steps=400)
+    agent.learn()
+    steps = agent.task_env_steps()
+    assert sum(steps) == agent.env_steps and steps[0] != steps[1]  # cartpole's repeat 1, reacher's 2
+    for i, name in enumerate(agent.tasks):
+        assert agent.std_floor(name) == pytest.approx(0.5 - 0.4 * steps[i] / 400)
+        agent.act(agent.make_env(task=i).reset(seed=0)[0], task=i)
+        assert agent.planners[i].std_min == agent.std_floor(i)  # the task's planning uses its own floor
+    with pytest.raises(ValueError, match="pass task="):
+        agent.std_floor()
+    agent.save(tmp_path / "agent")
+    twin = TDMPC2.load(tmp_path / "agent")  # no replay data: each task's floor continues from its own count
+    assert [twin.std_floor(i) for i in range(2)] == [agent.std_floor(i) for i in range(2)]
+
+
 def test_the_policy_prior_of_a_task_acts_in_its_own_dims_with_its_mask_and_embedding():
     agent = mt_agent(MIXED)
     agent.learn()

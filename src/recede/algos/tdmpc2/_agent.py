@@ -156,7 +156,7 @@ class TDMPC2(StepBudgetAgent):
         self.updates = 0
         self.nonfinite = 0  # rollouts with a non-finite return in every search so far
         self._final_eval_at = -1  # env steps at which the final evaluation ran (-1: not yet)
-        self._env_steps_at_load = 0  # a loaded agent holds no replay data: its schedules continue from here
+        self._task_env_steps_at_load = [0] * n  # a loaded agent holds no replay data: its schedules continue here
         self._gen = torch.Generator(device=self.device)
         self._gen.manual_seed(c.seed + 17)
         self._noise = torch.Generator(device=self.device)
@@ -206,7 +206,17 @@ class TDMPC2(StepBudgetAgent):
         """Environment steps collected, over all tasks (each task's agent steps times its action repeat)."""
         if len(self.tasks) == 1:
             return super().env_steps
-        return sum(len(e) * self.action_repeats[int(e.info.get("task", 0))] for e in self.buffer)
+        return sum(self.task_env_steps())
+
+    def task_env_steps(self) -> list[int]:
+        """Environment steps collected per task, in :attr:`tasks` order (a one-task agent: ``[env_steps]``)."""
+        if len(self.tasks) == 1:
+            return [self.env_steps]
+        steps = [0] * len(self.tasks)
+        for e in self.buffer:
+            i = int(e.info.get("task", 0))
+            steps[i] += len(e) * self.action_repeats[i]
+        return steps
 
     def _compiled_losses(self) -> Callable[..., Any]:
         return torch.compile(tdmpc2_losses)
@@ -223,13 +233,15 @@ class TDMPC2(StepBudgetAgent):
             self.planners[i].reseed(seed)
         self._noise.manual_seed(seed + 1)
 
-    def std_floor(self) -> float:
-        """MPPI's std floor at this point of training: ``std_min``, or its schedule from ``std_min_start`` (over the
-        env steps of all tasks)."""
+    def std_floor(self, task: int | str | None = None) -> float:
+        """MPPI's std floor at this point of training: ``std_min``, or its schedule from ``std_min_start`` over the
+        env steps of ``task`` (required for a multi-task agent): each task's floor falls with its own experience,
+        as in its one-task run, however many tasks share the model."""
         c = self.config
         if c.std_min_start is None:
             return c.std_min
-        done = min(1.0, max(self.env_steps, self._env_steps_at_load) / c.std_min_decay_steps)
+        i = self._task_index(task)
+        done = min(1.0, max(self.task_env_steps()[i], self._task_env_steps_at_load[i]) / c.std_min_decay_steps)
         return (1.0 - done) * c.std_min_start + done * c.std_min
 
     def make_env(self, *, render_mode: str | None = None, task: int | str | None = None) -> Any:
@@ -270,7 +282,7 @@ class TDMPC2(StepBudgetAgent):
         if not plan:
             return self._prior_action(x, i, explore)
         planner = self.planners[i]
-        planner.std_min = self.std_floor()
+        planner.std_min = self.std_floor(i)
         result = self.mpcs[i].plan(x)
         self.nonfinite += int(result.nonfinite.sum())
         single = x.ndim == 1
@@ -456,12 +468,14 @@ class TDMPC2(StepBudgetAgent):
     def _saved_state(self) -> dict[str, Any]:
         out = {"q_scale": self.scale.value.tolist(), "discount": self.discount}
         if len(self.tasks) > 1:
-            out.update(tasks=list(self.tasks), discounts=list(self.discounts))
+            out.update(tasks=list(self.tasks), discounts=list(self.discounts), task_env_steps=self.task_env_steps())
         return out
 
     def _restore_state(self, state: dict[str, Any], resuming: bool) -> None:
         super()._restore_state(state, resuming)
-        self._env_steps_at_load = int(state.get("env_steps", 0))
+        # checkpoints of multi-task runs before per-task counts: the total for every task (as their floor was)
+        total = int(state.get("env_steps", 0))
+        self._task_env_steps_at_load = [int(x) for x in state.get("task_env_steps", [total] * len(self.tasks))]
         saved = torch.as_tensor(state.get("q_scale", 1.0), dtype=self.scale.value.dtype)
         if saved.shape != self.scale.value.shape:
             raise ValueError(f"this checkpoint's Q scale has shape {tuple(saved.shape)}, the agent's "

@@ -67,7 +67,8 @@ class TDMPC2Config(RecipeConfig):
             noise (the refit std) and in evaluation alike: TD-MPC's schedule is 0.5 → 0.05 over 25k agent
             steps (100k env steps at its action repeat 4). It helped on dm_control reacher-easy and not on
             cartpole-balance (benchmarks/README §6), so the presets keep TD-MPC2's constant floor.
-        std_min_decay_steps: env steps over which the floor falls from ``std_min_start`` to ``std_min``.
+        std_min_decay_steps: env steps over which the floor falls from ``std_min_start`` to ``std_min`` (each task of a
+            multi-task run counts its own).
         execute: ``"mean"`` acts with MPPI's weighted mean; ``"sample"`` with one elite drawn by its weight
             (TD-MPC2, also when evaluating). The mean is the default, with which the ``small`` preset's results
             were measured; neither was clearly better (benchmarks/README §6).
