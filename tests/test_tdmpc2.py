@@ -95,6 +95,21 @@ def test_mish_and_simnorm_match_their_reference_forms_with_gradients():
         torch.testing.assert_close(g_ours, g_ref)
 
 
+def test_mish_is_finite_and_exact_at_extreme_inputs_in_float32_and_under_vmap():
+    from recede.models._tdmpc2_layers import Mish
+    x = torch.tensor([-1e4, -100.0, -20.0, -1.0, 0.0, 1e-3, 1.0, 19.9, 20.0, 21.0, 100.0, 1e4]).requires_grad_()
+    y = Mish()(x)
+    g, = torch.autograd.grad(y.sum(), x)
+    x64 = x.detach().double().requires_grad_()
+    y64 = torch.nn.functional.mish(x64)
+    g64, = torch.autograd.grad(y64.sum(), x64)
+    assert torch.isfinite(y).all() and torch.isfinite(g).all()
+    torch.testing.assert_close(y.double(), y64.detach(), atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(g.double(), g64, atol=1e-5, rtol=1e-5)
+    batched = torch.vmap(Mish())(x.detach().reshape(3, 4))  # as QEnsemble calls it
+    torch.testing.assert_close(batched.reshape(-1), y.detach())
+
+
 def test_model_protocol_shapes_and_value():
     m = debug_model().eval()
     assert isinstance(m, WorldModel) and m.terminated is None

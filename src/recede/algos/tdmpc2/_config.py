@@ -89,9 +89,12 @@ class TDMPC2Config(RecipeConfig):
             evaluation is not counted, and a resumed run's clock goes on from where it stopped), then ends with
             the final evaluation at the env steps it reached. The budget is ``steps``, so a result does not depend
             on how busy the machine is unless this cuts it short, which the run says (``stopped_by``).
-        compile: ``torch.compile`` the planning rollout and the update (GPU; the first calls pay compile time).
+        compile: ``torch.compile`` the planning rollout and the update (the first calls pay compile time, ~20 s on
+            CPU, which needs a C++ compiler). On CPU it depends on the chip: 1.44x faster planning and 1.14x faster
+            updates on an AVX2 AMD EPYC, slower planning on an AVX-512 Xeon (``benchmarks/tdmpc2_step_speed.py``).
         precision: ``"float32"`` or ``"bfloat16"``: the arithmetic of planning's latent rollouts (training stays
-            float32).
+            float32). bfloat16 pays only on hardware with fast bfloat16 matmuls (GPUs, CPUs with AMX or AVX512-BF16);
+            on an AVX2 CPU it is ~50x slower.
         checkpoint_every: write ``checkpoints/latest`` every this many episodes (1: after each).
         task_dim: width of a multi-task model's task embedding (``None``: the size's, TD-MPC2's 96; 0: no embedding,
             an ablation). One-task runs have none.
