@@ -16,6 +16,13 @@ settings.register_profile("default", max_examples=25)
 settings.register_profile("thorough", max_examples=400)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
+# Under pytest-xdist (the README's `-n 2`) each worker, and each process a test starts, keeps to one intra-op thread:
+# two workers of two threads each would oversubscribe two cores, which slows eager torch many-fold.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+
+
 @pytest.fixture(scope="module")
 def one_torch_thread():
     """One intra-op thread for a module of tiny-model tests: faster on a shared machine, reproducible reductions."""
