@@ -41,19 +41,19 @@ TRAIN = {
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """One debug run of every recipe, trained through the CLI."""
+    """One debug run of every recipe, trained through the CLI: ``{name: (run dir, JSON record, output)}``."""
     root = tmp_path_factory.mktemp("runs")
     out = {}
     for name, args in TRAIN.items():
         code, text, record = _invoke([*args, "--out", str(root / name)])
         assert code == 0, text
-        out[name] = (root / name, record)
+        out[name] = (root / name, record, text)
     return out
 
 
 @pytest.mark.parametrize("name", list(TRAIN))
 def test_train_ends_with_its_evaluation_in_the_json_line_and_config(runs, name):
-    run, record = runs[name]
+    run, record, _ = runs[name]
     assert record["command"].startswith("train") and record["run_dir"] == str(run)
     if name == "muzero-ttt":
         assert record["first_wins"] + record["first_draws"] + record["first_losses"] == record["eval_games"]
@@ -65,9 +65,16 @@ def test_train_ends_with_its_evaluation_in_the_json_line_and_config(runs, name):
         assert (run / part).stat().st_size > 100, part
 
 
+@pytest.mark.parametrize("name", ["tdmpc2", "planet"])
+def test_train_prints_its_final_evaluation_line(runs, name):
+    _, record, text = runs[name]
+    episodes = json.loads((runs[name][0] / "config.json").read_text())["config"]["final_eval_episodes"]
+    assert f"final evaluation ({episodes} episodes) at {record['env_steps']} env steps: return " in text, text[-2000:]
+
+
 @pytest.mark.parametrize("name", list(TRAIN))
 def test_eval_works_on_every_recipe(runs, name, tmp_path):
-    run, _ = runs[name]
+    run, _, _ = runs[name]
     gif = tmp_path / "episode.gif"
     code, text, record = _invoke(["eval", str(run), "--episodes", "2", "--max-steps", "5", "--video", str(gif)])
     assert code == 0, text
@@ -93,7 +100,7 @@ PLANNING = {
 def test_eval_plans_with_another_search_setting_and_refuses_a_model_one(runs, name):
     from recede.algos import PlanningError, load_agent
 
-    run, _ = runs[name]
+    run, _, _ = runs[name]
     setting, value, planned = PLANNING[name]
     saved = load_agent(run)
     assert planned(saved) != value
@@ -112,7 +119,7 @@ def test_eval_plans_with_another_search_setting_and_refuses_a_model_one(runs, na
 
 
 def test_play_a_board_game_run_and_bad_input_says_what_to_type(runs):
-    run, _ = runs["muzero-ttt"]
+    run, _, _ = runs["muzero-ttt"]
     code, text, record = _invoke(["play", str(run)], input="abc\n12\n" + "\n".join(str(i) for i in range(1, 10)))
     assert code == 0, text
     assert "type a cell number from 1 to 9" in text and "not 'abc'" in text

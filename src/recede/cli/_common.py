@@ -168,8 +168,9 @@ def train_for_steps(agent: Any, label: str, show: Callable[[Any, Any, dict[str, 
                     ) -> tuple[list[dict[str, Any]], float, int]:
     """Train ``agent`` to its config's ``steps`` env steps under a progress bar: ``(rows, wall s, env steps done)``.
 
-    The bar follows the final evaluation itself; ``show(bar, task, event, sps)`` shows the recipe's other
-    events (``sps``: env steps per second of this command, on ``"step"`` events; else ``None``).
+    The bar follows the final evaluation and prints each evaluation's line itself; ``show(bar, task, event, sps)``
+    shows the recipe's events, evaluations included (``sps``: env steps per second of this command, on ``"step"``
+    events; else ``None``).
     """
     c = agent.config
     start, start_steps = time.perf_counter(), agent.env_steps
@@ -186,6 +187,11 @@ def train_for_steps(agent: Any, label: str, show: Callable[[Any, Any, dict[str, 
             elif e["event"] == "eval_step":
                 bar.update(task, completed=e["episode"] * eval_total[0] // max(c.final_eval_episodes, 1) + e["t"],
                            info=f"episode {e['episode'] + 1}: return {e['return']:7.1f}")
+            elif e["event"] == "eval":
+                what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
+                of = f" of {e['task']}" if e.get("task") else ""
+                bar.console.print(f"{what}{of} at {e['env_steps']} env steps: return {e['ret']:.1f}")
+                show(bar, task, e, None)
             else:
                 sps = ((e["env_steps"] - start_steps) / max(time.perf_counter() - start, 1e-9)
                        if e["event"] == "step" else None)

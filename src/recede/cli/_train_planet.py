@@ -70,9 +70,6 @@ def _progress_view() -> Any:
             live.update(last=e["ret"], loss=e.get("loss", float("nan")), plan=e.get("plan_ms", float("nan")))
             bar.console.print(f"episode {e['episode'] + 1} ({e['kind']}): return {e['ret']:.1f}, "
                               f"{e['env_steps']} env steps, {e['episode_s']:.1f} s")
-        elif e["event"] == "eval":
-            what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
-            bar.console.print(f"{what} at {e['env_steps']} env steps: return {e['ret']:.1f}")
 
     return show
 

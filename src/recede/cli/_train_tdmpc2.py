@@ -80,9 +80,6 @@ def _progress_view() -> Any:
                               f"{e['env_steps']} env steps, {e['agent_steps_per_s']:.1f} agent steps/s")
         elif e["event"] == "eval":
             live["eval"] = e["ret"]
-            what = f"final evaluation ({e['eval_episodes']} episodes)" if e.get("final") else "evaluation"
-            where = f" of {e['task']}" if e.get("task") else ""
-            bar.console.print(f"{what}{where} at {e['env_steps']} env steps: return {e['ret']:.1f}")
 
     return show
 
