@@ -61,13 +61,17 @@ def test_quick_mode_writes_results(claim, tmp_path):
         exact = json.loads((tmp_path / f"{claim}_quick.json").read_text())
         assert "pets" not in exact
         proc = _run(claim, tmp_path, "--parts", "pets")
-    elif claim == "claim3":  # three parts, one run each: each later run keeps the earlier parts (layout parts.<name>)
-        _run(claim, tmp_path, "--parts", "exact")
+    elif claim == "claim3":  # four parts, three runs: each later run keeps the earlier parts (layout parts.<name>)
+        _run(claim, tmp_path, "--parts", "exact", "cartpole")
         exact = json.loads((tmp_path / f"{claim}_quick.json").read_text())["parts"]["exact"]
         _run(claim, tmp_path, "--parts", "pets")
         proc = _run(claim, tmp_path, "--parts", "tdmpc2")
         parts = json.loads((tmp_path / f"{claim}_quick.json").read_text())["parts"]
-        assert list(parts) == ["exact", "pets", "tdmpc2"] and parts["exact"] == exact
+        assert list(parts) == ["exact", "cartpole", "pets", "tdmpc2"] and parts["exact"] == exact
+        swingup = parts["cartpole"]["many_starts"]
+        assert set(swingup) == {"GradientPlanner", "CEM", "MPPI", "GradientRefined(CEM)"}
+        for runs in swingup.values():  # 16 starts, 3 steps of a reward in [0, 1]
+            assert len(runs[0]["returns"]) == 16 and all(0.0 <= r <= 3.0 for r in runs[0]["returns"])
         assert parts["pets"]["command"].endswith("--parts pets") and parts["pets"]["models"][0]["episodes"] == 2
         seed0 = parts["tdmpc2"]["by_seed"]["0"]
         assert set(seed0["returns"]) == {"GradientPlanner", "CEM", "MPPI", "GradientRefined(CEM)",

@@ -3,6 +3,7 @@
     python benchmarks/claims/claim3_gradient_vs_sampling.py                  # full: all parts, seeds 0 1 2
     python benchmarks/claims/claim3_gradient_vs_sampling.py --parts tdmpc2   # TD-MPC2's latent model (claim 6's runs)
     python benchmarks/claims/claim3_gradient_vs_sampling.py --parts pets     # the PETS part alone (exact kept)
+    python benchmarks/claims/claim3_gradient_vs_sampling.py --parts cartpole # the exact cartpole swing-up
     python benchmarks/claims/claim3_gradient_vs_sampling.py --quick          # smoke run (seconds)
 
 Three measurements with exact models (the ``exact`` part), all through the public API:
@@ -20,6 +21,11 @@ Three measurements with exact models (the ``exact`` part), all through the publi
    position, 0.1 velocity), R = 0.01, bounds ±5) as ``recede.models.LinearQuadratic``; one open-loop plan
    of H 20 from 16 random starts ``x ~ N(0, 1)`` (velocity 0), CEM / MPPI / GradientPlanner at ≈ 400 rollouts;
    reported: the plan's cost ÷ the exact H-step optimum (Riccati), 1 is optimal.
+
+The ``cartpole`` part repeats 1 and 2 on the exact cartpole swing-up (``recede.models.CartPoleModel``, dm_control's
+smooth reward, force ±1): 16 random starts a seed (x ~ U(−0.5, 0.5) at rest, θ ~ U(−π, π), θ̇ ~ U(−1, 1)), 200 steps
+(4 s) closed loop, H 50, the same ≈ 400 rollouts per step (Gradient 8 × 49 Adam steps through 50 steps); reward
+stops where the cart leaves the track; gradient norms at H ∈ {5, 10, 20, 50, 100}.
 
 The ``pets`` part repeats 1 and 2 through a learned model: the PETS recipe's Pendulum-v1 ensemble after its usual 4
 episodes (TS-∞, 5 particles, the known reward; ``_run.trained_pets``). The four planners search it with the same
@@ -61,7 +67,7 @@ from _tdmpc2 import (
 
 import recede
 
-PARTS = ("exact", "pets", "tdmpc2")
+PARTS = ("exact", "cartpole", "pets", "tdmpc2")
 OWN = "TD-MPC2's own MPPI"  # the reference at its own budget (samples × iterations, plus prior samples)
 
 
@@ -84,34 +90,59 @@ def pendulum_starts(seed: int, n: int = 16) -> torch.Tensor:
                                                   torch.rand(n, generator=g) * 2 - 1)
 
 
-def many_starts(name: str, seed: int, steps: int, budget: int, *, model=None, particles: int = 1) -> dict:
-    """``name`` closed loop from :func:`pendulum_starts` (B 16), the exact Pendulum simulating; the planner searches
-    ``model`` (default: the exact one) with ``particles`` rollouts per candidate."""
-    exact = recede.models.PendulumModel()
+def cartpole_starts(seed: int, n: int = 16) -> torch.Tensor:
+    """``[n, 4]`` swing-up starts: x ~ U(−0.5, 0.5) at rest, θ ~ U(−π, π), θ̇ ~ U(−1, 1) (θ 0 = upright)."""
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, generator=g) - 0.5
+    theta = (torch.rand(n, generator=g) * 2 - 1) * math.pi
+    theta_dot = torch.rand(n, generator=g) * 2 - 1
+    return torch.stack([x, torch.zeros(n), theta, theta_dot], dim=-1)
+
+
+# the closed-loop problems of the many-starts measurement: exact model, starts, horizon, action bound
+PROBLEMS = {"pendulum": dict(model=recede.models.PendulumModel, starts=pendulum_starts, horizon=20, bound=2.0),
+            "cartpole-swingup": dict(model=lambda: recede.models.CartPoleModel(task="swingup"),
+                                     starts=cartpole_starts, horizon=50, bound=1.0)}
+
+
+def many_starts(name: str, seed: int, steps: int, budget: int, *, problem: str = "pendulum", model=None,
+                particles: int = 1) -> dict:
+    """``name`` closed loop from the problem's 16 starts (B 16), its exact model simulating (reward stops at a
+    termination); the planner searches ``model`` (default: the exact one) with ``particles`` rollouts per
+    candidate."""
+    spec = PROBLEMS[problem]
+    exact = spec["model"]()
     if model is None:
         model = exact
     elif hasattr(model, "reseed"):
         model.reseed(seed)
     counted = Counted(model)
-    mpc = recede.MPC(counted.model, planners(budget, 20, 2.0, seed)[name], discount=1.0, terminal_value=False,
-                     particles=particles)
-    state, total, predicted, t0, cpu0 = pendulum_starts(seed), 0.0, None, time.perf_counter(), time.process_time()
+    horizon = spec["horizon"]
+    mpc = recede.MPC(counted.model, planners(budget, horizon, spec["bound"], seed)[name], discount=1.0,
+                     terminal_value=False, particles=particles)
+    state = spec["starts"](seed)
+    total, alive, predicted = torch.zeros(len(state)), torch.ones(len(state), dtype=torch.bool), None
+    t0, cpu0 = time.perf_counter(), time.process_time()
     for _ in range(steps):
         result = mpc.plan(exact.observation(state))
         predicted = result.predicted_return if predicted is None else predicted
         nxt = exact.step(state, result.action)
-        total = total + exact.reward(state, result.action, nxt)
+        total = total + exact.reward(state, result.action, nxt) * alive
+        if getattr(exact, "terminated", None) is not None:
+            alive = alive & ~exact.terminated(nxt)
         state = nxt
     return {"returns": total.tolist(), "first_predicted_return": predicted.tolist(),
-            "rollouts_per_step": counted.calls / steps / 20 / 16 / particles,
+            "rollouts_per_step": counted.calls / steps / horizon / len(state) / particles,
             "wall_s_per_step_shared_machine": (time.perf_counter() - t0) / steps,
             "cpu_s": time.process_time() - cpu0}
 
 
-def gradient_norms(horizons: list[int], seed: int, n: int = 64, *, model=None, particles: int = 1) -> dict:
-    """Quantiles of ``‖∂R/∂a_0‖`` at ``n`` uniform random sequences from each start, through ``model`` (default:
-    the exact Pendulum; a learned one is given the starts' observations)."""
-    exact, starts = recede.models.PendulumModel(), pendulum_starts(seed)
+def gradient_norms(horizons: list[int], seed: int, n: int = 64, *, problem: str = "pendulum", model=None,
+                   particles: int = 1) -> dict:
+    """Quantiles of ``‖∂R/∂a_0‖`` at ``n`` uniform random sequences (within the action bounds) from each of the
+    problem's starts, through ``model`` (default: its exact one; a learned one is given the starts' observations)."""
+    spec = PROBLEMS[problem]
+    exact, starts = spec["model"](), spec["starts"](seed)
     if model is None:
         model = exact
     else:
@@ -123,7 +154,7 @@ def gradient_norms(horizons: list[int], seed: int, n: int = 64, *, model=None, p
     for h in horizons:
         objective = recede.Objective(model, horizon=h, discount=1.0, terminal_value=False,
                                      particles=particles).bind(starts)
-        actions = (torch.rand(16, n, h, 1, generator=g) * 4 - 2).requires_grad_(True)
+        actions = ((torch.rand(len(starts), n, h, 1, generator=g) * 2 - 1) * spec["bound"]).requires_grad_(True)
         objective(actions).sum().backward()
         norms = actions.grad[:, :, 0].norm(dim=-1).flatten().numpy()
         out[h] = {q: float(np.quantile(norms, p)) for q, p in (("q10", 0.1), ("median", 0.5), ("q90", 0.9))}
@@ -179,6 +210,20 @@ def exact_part(args: argparse.Namespace) -> dict:
                f"(Gradient 8×{budget // 8 - 1} Adam steps); point mass H 20, open loop; seeds {args.seeds}")
     return stamped({"budget": caption, "many_starts": starts, "gradient_norm_vs_horizon": norms,
                     "dimension_toy": {"dims": dims, "cost_over_optimum": toy}}, args)
+
+
+def cartpole_part(args: argparse.Namespace) -> dict:
+    """Measurements 1 and 2 on the exact cartpole swing-up: 16 random starts a seed, H 50."""
+    steps, budget, horizons = (3, 80, [5, 10]) if args.quick else (200, 400, [5, 10, 20, 50, 100])
+    starts = {n: [many_starts(n, s, steps, budget, problem="cartpole-swingup") for s in args.seeds] for n in NAMES}
+    report(starts, "cartpole")
+    norms = {s: gradient_norms(horizons, s, problem="cartpole-swingup") for s in args.seeds}
+    print("cartpole median ‖∂R/∂a_0‖ vs H:", {h: round(norms[args.seeds[0]][h]["median"], 4) for h in horizons},
+          flush=True)
+    caption = (f"exact cartpole swing-up 16 starts × {steps} steps, H 50, ≈{budget} forward rollouts/step, "
+               f"seeds {args.seeds}")
+    return stamped({"budget": caption, "steps": steps, "horizons": horizons, "many_starts": starts,
+                    "gradient_norm_vs_horizon": norms}, args)
 
 
 def pets_part(args: argparse.Namespace) -> dict:
@@ -287,6 +332,11 @@ def panels(parts: dict) -> list[dict]:
                     "ylabel": "return (mean over 16 starts)", "xticks": NAMES,
                     "styles": {label: "" for label in per_model},
                     "series": {label: (list(range(len(NAMES))), ys) for label, ys in per_model.items()}})
+    if "cartpole" in parts:
+        ys = _mean_return_per_seed(parts["cartpole"]["many_starts"])
+        out.append({"title": "cartpole swing-up (H 50), 16 starts: return at equal budget", "xlabel": "planner",
+                    "ylabel": "return (mean over 16 starts)", "xticks": NAMES, "styles": {"exact model": ""},
+                    "series": {"exact model": (list(range(len(NAMES))), ys)}})
     if "tdmpc2" in parts:
         seeds = list(parts["tdmpc2"]["by_seed"].values())
         names = [*NAMES, OWN]
@@ -295,7 +345,8 @@ def panels(parts: dict) -> list[dict]:
                     "ylabel": f"return ({parts['tdmpc2']['settings']['episodes']} episodes)", "xticks": names,
                     "styles": {"latent model": ""}, "series": {"latent model": (list(range(len(names))), ys)}})
     norm_series = {}
-    for label, key in (("exact Pendulum", "exact"), ("PETS ensemble", "pets")):
+    for label, key in (("exact Pendulum", "exact"), ("exact cartpole swing-up", "cartpole"),
+                       ("PETS ensemble", "pets")):
         norms = parts.get(key, {}).get("gradient_norm_vs_horizon")
         if norms:
             hs = sorted(int(h) for h in next(iter(norms.values())))
@@ -326,8 +377,8 @@ def main() -> None:
     add_arguments(p, episodes=5)
     args = p.parse_args()
     start(args)
-    run_parts("claim3", args, {"exact": exact_part, "pets": pets_part, "tdmpc2": tdmpc2_part}, panels,
-              todo=("exact cartpole swing-up (H 50) from many starts",))
+    run_parts("claim3", args, {"exact": exact_part, "cartpole": cartpole_part, "pets": pets_part,
+                               "tdmpc2": tdmpc2_part}, panels)
 
 
 if __name__ == "__main__":
