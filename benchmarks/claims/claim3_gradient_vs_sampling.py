@@ -220,7 +220,8 @@ def cartpole_part(args: argparse.Namespace) -> dict:
     norms = {s: gradient_norms(horizons, s, problem="cartpole-swingup") for s in args.seeds}
     print("cartpole median ‖∂R/∂a_0‖ vs H:", {h: round(norms[args.seeds[0]][h]["median"], 4) for h in horizons},
           flush=True)
-    caption = (f"exact cartpole swing-up 16 starts × {steps} steps, H 50, ≈{budget} forward rollouts/step, "
+    caption = (f"exact cartpole swing-up 16 starts × {steps} steps, H {PROBLEMS['cartpole-swingup']['horizon']}, "
+               f"≈{budget} forward rollouts/step, "
                f"seeds {args.seeds}")
     return stamped({"budget": caption, "steps": steps, "horizons": horizons, "many_starts": starts,
                     "gradient_norm_vs_horizon": norms}, args)
