@@ -67,6 +67,9 @@ SETTINGS = dict(lr=1e-3, std_min_start=0.5)  # the reacher figure's, for the who
 ABLATIONS = {"none": {}, "no-mask": dict(action_mask=False), "no-embedding": dict(task_dim=0)}
 EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed EVAL_SEED + i
 STEPS_PER_TASK = 20_000
+# results marked ``"std_floor_clock": "all tasks"`` were made before commit b4e0545, when the std-floor schedule
+# counted the env steps of all tasks (so it fell twice as fast in a two-task run); their rows are kept, labelled
+OLD_FLOOR = "std floor on all tasks' steps (before b4e0545)"
 
 
 def run(tasks: tuple[str, ...], seed: int, steps_per_task: int, *, ablation: str = "none", preset: str = "small",
@@ -185,6 +188,8 @@ def report() -> None:
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
         other = ", ".join(f"{k}={v}" for k, v in r["settings"].items() if SETTINGS.get(k) != v) or "–"
+        if r.get("std_floor_clock", "per task") != "per task":  # results made before commit b4e0545
+            other = OLD_FLOOR if other == "–" else f"{other}, {OLD_FLOOR}"
         groups.setdefault(("+".join(r["tasks"]), r["ablation"], other, r["preset"]), []).append(r)
     table = []
     for (tasks, ablation, other, preset), rs in groups.items():

@@ -476,9 +476,15 @@ def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path
         name = f"tdmpc2_multitask_balance+reacher_{ablation}_max_episode_steps20_seed_steps30_debug_s0.json"
         assert path.name == name
         bench.atomic_write_json(path, res)
+        if ablation == "none":  # a result of the floor before b4e0545 is kept as a row of its own
+            bench.atomic_write_json(path.with_name(path.name.replace("_s0", "_floorall_s0")),
+                                    {**res, "std_floor_clock": "all tasks"})
     bench.report()
     md = (tmp_path / "tdmpc2_multitask.md").read_text()
     table = json.loads((tmp_path / "tdmpc2_multitask.json").read_text())["runs"]
+    old = [t for t in table if bench.OLD_FLOOR in t["other"]]
+    assert len(old) == 2 and all(t["ablation"] == "none" for t in old) and bench.OLD_FLOOR in md
+    table = [t for t in table if t not in old]
     assert {(t["ablation"], t["task"]) for t in table} == {(a, k) for a in ("none", "no-mask")
                                                            for k in ("balance", "reacher")}
     assert all(t["single_task"] in (950.4, 596.7) for t in table)
