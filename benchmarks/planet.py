@@ -5,6 +5,7 @@
     python benchmarks/planet.py --speed         # ms per planning step and per update (small; --preset to change)
     python benchmarks/planet.py --trust RUN_DIR # predicted vs real reward, k = 1..50 steps open-loop
     python benchmarks/planet.py --horizons RUN_DIR --checkpoints at30000,latest   # the same weights planned H ahead
+    python benchmarks/planet.py --budgets RUN_DIR --plan-budgets 400x5x40,1000x10x100   # ... with a larger search
     python benchmarks/planet.py --offline RUN_DIR --variant fn1 --set free_nats=1   # a model setting, offline
 
 The seeds train as a ``recede sweep`` (``recede.sweep``): each is ``recede train planet --env dmc:cartpole-TASK
@@ -26,6 +27,7 @@ import argparse
 import csv
 import glob
 import json
+import re
 import shlex
 import sys
 import time
@@ -205,10 +207,26 @@ def trust(run_dir: str, episodes: int, horizon: int) -> dict:
     constant = float(np.mean([e.reward.mean() for e in agent.buffer])) if len(agent.buffer) else None
     res = trust_horizon(agent.model, obs, act, rew, horizon=horizon, constant=constant)
     res.update(run_dir=run_dir, episodes=episodes, command=" ".join(sys.argv), provenance=provenance())
-    name = Path(run_dir).name
+    name = run_label(run_dir)
     atomic_write_json(RESULTS / f"planet_trust_{name}.json", res)
     _plot_trust(res, RESULTS / f"planet_trust_{name}.png")
     return res
+
+
+def _preset_reward_scale(preset: str) -> float:
+    from recede.algos import planet_preset
+
+    return planet_preset("dmc:cartpole-swingup", preset).reward_scale
+
+
+def run_label(run_dir: str | Path) -> str:
+    """The name of a run in result files: its folder's, or for a sweep's seed (``SWEEP/ENV/VARIANT/seed-N``)
+    ``SWEEP_sN`` (``planet_swingup_rs10_sweep_s0-1_s0``), so that the seeds of two sweeps do not share a name."""
+    run_dir = Path(run_dir)
+    m = re.fullmatch(r"seed-(\d+)", run_dir.name)
+    if m is None or len(run_dir.parents) < 3:
+        return run_dir.name
+    return f"{run_dir.parents[2].name}_s{m.group(1)}"
 
 
 HORIZONS_SEED = 4_000_000  # reset seeds of --horizons' episodes (+ i): none of training's evaluations used them
@@ -218,27 +236,69 @@ def horizons(run_dir: Path, plan_horizons: list[int], checkpoints: list[str], ep
     """The planner's side of the trust horizon: each of ``run_dir``'s ``checkpoints`` evaluated noise-free with CEM
     planning ``plan_horizons`` steps ahead (``load_agent(..., planning={"horizon": H})``: the same weights, no
     retraining), ``episodes`` episodes each on the same fresh resets (seeds ``HORIZONS_SEED + i``)."""
-    from recede.algos import load_agent
-
     saved = read_json(run_dir / "config.json")["config"]
     out: dict = {"run_dir": str(run_dir), "trained_horizon": saved["horizon"], "episodes": episodes,
                  "eval_seed": HORIZONS_SEED, "plan_horizons": plan_horizons, "checkpoints": {}}
     for ck in checkpoints:
-        rows = {}
-        for h in plan_horizons:
-            agent = load_agent(run_dir, checkpoint=None if ck == "latest" else ck, planning={"horizon": h})
-            t0 = time.perf_counter()
-            res = agent.evaluate(episodes, seed=HORIZONS_SEED)
-            wall = time.perf_counter() - t0
-            rows[str(h)] = {"mean": round(float(np.mean(res.returns)), 2), "std": round(float(np.std(res.returns)), 2),
-                            "returns": [round(float(r), 2) for r in res.returns],
-                            "ms_per_action": round(1000 * wall / max(sum(res.lengths), 1), 1)}
-            print(f"{ck} H {h:>2}: {rows[str(h)]['mean']:7.1f} ± {rows[str(h)]['std']:5.1f} "
-                  f"({rows[str(h)]['ms_per_action']} ms per action)", flush=True)
-        out["checkpoints"][ck] = rows
+        out["checkpoints"][ck] = {str(h): _planned_with(run_dir, ck, {"horizon": h}, episodes, f"{ck} H {h:>2}")
+                                  for h in plan_horizons}
     out.update(command=" ".join(sys.argv), provenance=provenance())
-    atomic_write_json(RESULTS / f"planet_horizons_{run_dir.name}.json", out)
-    _plot_horizons(out, RESULTS / f"planet_horizons_{run_dir.name}.png")
+    atomic_write_json(RESULTS / f"planet_horizons_{run_label(run_dir)}.json", out)
+    _plot_horizons(out, RESULTS / f"planet_horizons_{run_label(run_dir)}.png")
+    return out
+
+
+def _planned_with(run_dir: Path, checkpoint: str, planning: dict, episodes: int, label: str) -> dict:
+    """``run_dir``'s ``checkpoint`` evaluated noise-free with its search ``planning`` settings changed, on the
+    fresh resets ``HORIZONS_SEED + i``: mean, std, returns and ms per action."""
+    from recede.algos import load_agent
+
+    agent = load_agent(run_dir, checkpoint=None if checkpoint == "latest" else checkpoint, planning=planning)
+    t0 = time.perf_counter()
+    res = agent.evaluate(episodes, seed=HORIZONS_SEED)
+    wall = time.perf_counter() - t0
+    row = {"mean": round(float(np.mean(res.returns)), 2), "std": round(float(np.std(res.returns)), 2),
+           "returns": [round(float(r), 2) for r in res.returns],
+           "ms_per_action": round(1000 * wall / max(sum(res.lengths), 1), 1)}
+    print(f"{label}: {row['mean']:7.1f} ± {row['std']:5.1f} ({row['ms_per_action']} ms per action)", flush=True)
+    return row
+
+
+def parse_budgets(text: str) -> list[tuple[int, int, int]]:
+    """``"400x5x40,1000x10x100"`` -> ``[(samples, iterations, elites), ...]``; ``ValueError`` names what is
+    expected."""
+    out = []
+    for part in (t.strip() for t in text.split(",")):
+        if not part:
+            continue
+        try:
+            n, i, e = (int(x) for x in part.split("x"))
+        except ValueError:
+            raise ValueError(f"SAMPLESxITERATIONSxELITES (e.g. 400x5x40), got {part!r}") from None
+        if min(n, i, e) < 1 or e > n:
+            raise ValueError(f"samples, iterations, elites >= 1 and elites <= samples, got {part!r}")
+        out.append((n, i, e))
+    if not out:
+        raise ValueError(f"at least one SAMPLESxITERATIONSxELITES, got {text!r}")
+    return out
+
+
+def budgets(run_dir: Path, plan_budgets: list[tuple[int, int, int]], checkpoints: list[str], episodes: int) -> dict:
+    """The planner's budget on the same weights: each of ``run_dir``'s ``checkpoints`` evaluated noise-free with
+    CEM searching ``samples x iterations`` candidates (``elites`` refit), the horizon as trained; the episodes and
+    resets of :func:`horizons`. Says whether a larger search (PlaNet's 1 000 x 10) lifts a model's return."""
+    saved = read_json(run_dir / "config.json")["config"]
+    trained = (saved["samples"], saved["iterations"], saved["elites"])
+    out: dict = {"run_dir": str(run_dir), "trained_budget": list(trained), "horizon": saved["horizon"],
+                 "episodes": episodes, "eval_seed": HORIZONS_SEED, "plan_budgets": [list(b) for b in plan_budgets],
+                 "checkpoints": {}}
+    for ck in checkpoints:
+        out["checkpoints"][ck] = {
+            "x".join(map(str, b)): _planned_with(run_dir, ck, dict(samples=b[0], iterations=b[1], elites=b[2]),
+                                                 episodes, f"{ck} CEM {'x'.join(map(str, b))}")
+            for b in plan_budgets}
+    out.update(command=" ".join(sys.argv), provenance=provenance())
+    atomic_write_json(RESULTS / f"planet_budgets_{run_label(run_dir)}.json", out)
     return out
 
 
@@ -303,8 +363,8 @@ def offline(run_dir: Path, variant: str, settings: list[str], updates: int, held
                final_losses={k: float(np.mean([x[k] for x in losses[-100:]])) for k in losses[-1]},
                train_s_shared_machine=round(time.perf_counter() - t0, 1), command=" ".join(sys.argv),
                provenance=provenance())
-    atomic_write_json(RESULTS / f"planet_offline_{run_dir.name}_{variant}.json", res)
-    _plot_offline(run_dir.name)
+    atomic_write_json(RESULTS / f"planet_offline_{run_label(run_dir)}_{variant}.json", res)
+    _plot_offline(run_label(run_dir))
     return res
 
 
@@ -402,6 +462,9 @@ def report() -> None:
             steps = sorted({r["curve"][-1]["env_steps"] for r in runs})
             name = (variant or runs[0]["preset"]) + ("" if all(r.get("finished", True) for r in runs)
                                                      else " (unfinished: its last periodic evaluation)")
+            then = runs[0]["config"].get("reward_scale", 1.0)
+            if variant is None and then != _preset_reward_scale(runs[0]["preset"]):
+                name += f" (reward × {then:g}: the preset before its default became PlaNet's × 10)"
             print(f"| {task} | {name} | {len(runs)} | {'–'.join(map(str, steps))} | "
                   f"{finals.mean():.0f} ± {finals.std():.0f} | {TARGETS[task]:.0f} | " + " | ".join(refs) +
                   f" | {np.mean(walls) if walls else float('nan'):.0f} | {runs[0]['plan_ms']} | "
@@ -449,9 +512,14 @@ def main() -> None:
                    help="evaluate RUN_DIR's --checkpoints with CEM planning each of --plan-horizons steps ahead (no "
                         "retraining) -> planet_horizons_RUN.{json,png}")
     p.add_argument("--plan-horizons", default="2,4,6,8,12", help="with --horizons: comma-separated horizons")
-    p.add_argument("--checkpoints", default="latest", help="with --horizons: comma-separated checkpoint names "
-                   "(latest, at30000, ...)")
-    p.add_argument("--horizon-episodes", type=int, default=5, help="with --horizons: episodes per point")
+    p.add_argument("--checkpoints", default="latest", help="with --horizons or --budgets: comma-separated checkpoint "
+                   "names (latest, at30000, ...)")
+    p.add_argument("--horizon-episodes", type=int, default=5, help="with --horizons or --budgets: episodes per point")
+    p.add_argument("--budgets", type=Path, default=None, metavar="RUN_DIR",
+                   help="evaluate RUN_DIR's --checkpoints with CEM searching each of --plan-budgets (no retraining, "
+                        "the horizon as trained, --horizon-episodes each) -> planet_budgets_RUN.json")
+    p.add_argument("--plan-budgets", default="400x5x40,1000x10x100",
+                   help="with --budgets: comma-separated SAMPLESxITERATIONSxELITES")
     p.add_argument("--trust", metavar="RUN_DIR")
     p.add_argument("--trust-episodes", type=int, default=5)
     p.add_argument("--horizon", type=int, default=50)
@@ -477,6 +545,14 @@ def main() -> None:
                        a.horizon_episodes)
         res = {k: v for k, v in res.items() if k != "checkpoints"} | {"checkpoints": {
             ck: {h: r["mean"] for h, r in rows.items()} for ck, rows in res["checkpoints"].items()}}
+    elif a.budgets:
+        try:
+            bs = parse_budgets(a.plan_budgets)
+        except ValueError as e:
+            p.error(f"--plan-budgets: {e}")
+        res = budgets(a.budgets, bs, [c.strip() for c in a.checkpoints.split(",") if c.strip()], a.horizon_episodes)
+        res = {k: v for k, v in res.items() if k != "checkpoints"} | {"checkpoints": {
+            ck: {b: r["mean"] for b, r in rows.items()} for ck, rows in res["checkpoints"].items()}}
     elif a.trust:
         res = trust(a.trust, a.trust_episodes, a.horizon)
     elif a.offline:

@@ -44,7 +44,9 @@ def test_presets_are_the_papers_and_the_cpus():
     assert (paper.image_size, paper.batch_size, paper.chunk_length, paper.samples, paper.horizon, paper.iterations,
             paper.elites, paper.updates_per_episode, paper.precision) == (64, 50, 50, 1000, 12, 10, 100, 100,
                                                                           "float32")
+    assert paper.reward_scale == 10.0 and paper.free_nats == 3.0  # PlaNet's code (scripts/configs.py)
     small = planet_preset("dmc:cartpole-swingup", "small")
+    assert small.reward_scale == 10.0
     assert small.image_size == 32 and small.steps == 50_000 and small.final_eval_episodes == 10
     with pytest.raises(ValueError, match="preset"):
         planet_preset(ENV, "huge")

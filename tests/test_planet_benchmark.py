@@ -90,6 +90,8 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
 
     # --report reads the result files as it read the old ones, the preset's row first
     bench = _module("planet_benchmark", SCRIPT)
+    label = bench.run_label(run)  # the result files' name of a sweep's seed: its sweep and seed
+    assert label == "planet_swingup_sweep_s0_s0" and bench.run_label(tmp_path / "my_run") == "my_run"
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
     bench.report()
     table = capsys.readouterr().out
@@ -104,7 +106,7 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
                            "--plan-horizons", "3,6", "--horizon-episodes", "1", "--results", str(tmp_path)], env=env,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    hz = json.loads((tmp_path / f"planet_horizons_{run.name}.json").read_text())
+    hz = json.loads((tmp_path / f"planet_horizons_{label}.json").read_text())
     trained = res["config"]["horizon"]
     assert trained == 6 and hz["trained_horizon"] == 6 and hz["plan_horizons"] == [3, 6]
     assert list(hz["checkpoints"]) == ["at400", "latest"]
@@ -113,7 +115,20 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
         assert all(len(r["returns"]) == 1 and r["ms_per_action"] > 0 for r in rows.values())
     as_saved = load_agent(run).evaluate(1, seed=bench.HORIZONS_SEED).returns[0]
     assert hz["checkpoints"]["latest"]["6"]["returns"][0] == pytest.approx(as_saved, abs=0.01)
-    assert (tmp_path / f"planet_horizons_{run.name}.png").stat().st_size > 5_000
+    assert (tmp_path / f"planet_horizons_{label}.png").stat().st_size > 5_000
     proc = subprocess.run([sys.executable, str(SCRIPT), "--horizons", str(run), "--plan-horizons", "0,x"], env=env,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "--plan-horizons" in proc.stderr
+
+    # --budgets: the same weights with a larger CEM search; the trained budget gives what the saved agent gives
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--budgets", str(run), "--plan-budgets", "32x2x4,64x3x8",
+                           "--horizon-episodes", "1", "--results", str(tmp_path)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    bu = json.loads((tmp_path / f"planet_budgets_{label}.json").read_text())
+    assert bu["trained_budget"] == [32, 2, 4] and bu["plan_budgets"] == [[32, 2, 4], [64, 3, 8]]
+    assert list(bu["checkpoints"]["latest"]) == ["32x2x4", "64x3x8"]
+    assert bu["checkpoints"]["latest"]["32x2x4"]["returns"][0] == pytest.approx(as_saved, abs=0.01)
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--budgets", str(run), "--plan-budgets", "8x2x9"], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--plan-budgets" in proc.stderr and "elites <= samples" in proc.stderr

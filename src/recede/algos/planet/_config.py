@@ -36,7 +36,8 @@ class PlaNetConfig(RecipeConfig):
         lr, adam_eps: Adam's learning rate and epsilon (PlaNet: 1e-3, 1e-4).
         grad_clip_norm: the model's gradient norm is clipped to this (PlaNet: 1000).
         free_nats: the KL term is clamped below at this many nats per step (PlaNet: 3).
-        kl_scale, reward_scale: weights of the KL and reward terms of the loss.
+        kl_scale, reward_scale: weights of the KL and reward terms of the loss (PlaNet's code: 1 and 10; with 10
+            the reward predictions stay better than a constant twice as far open-loop, benchmarks/README.md §10).
         overshooting: latent overshooting distance (0: off, PlaNet's choice for the RSSM).
         horizon, samples, iterations, elites: CEM's search (PlaNet: 12, 1000, 10, 100).
         warm_start: start each step's search from the shifted last plan; ``False`` (PlaNet) from ``N(0, 1)``.
@@ -74,7 +75,7 @@ class PlaNetConfig(RecipeConfig):
     grad_clip_norm: float = 1000.0
     free_nats: float = 3.0
     kl_scale: float = 1.0
-    reward_scale: float = 1.0
+    reward_scale: float = 10.0
     overshooting: int = 0
     horizon: int = 12
     samples: int = 1000
@@ -135,7 +136,7 @@ PLANET_PRESETS: dict[str, dict[str, Any]] = {
                   samples=400, iterations=5, elites=40, warm_start=True),
     "debug": dict(size="debug", steps=800, seed_episodes=2, updates_per_episode=5, batch_size=4, chunk_length=8,
                   horizon=6, samples=32, iterations=2, elites=4, image_every=2, final_eval_episodes=1,
-                  max_episode_steps=50),
+                  max_episode_steps=50, reward_scale=1.0),  # the tests' thresholds were set with 1
 }
 
 
