@@ -61,6 +61,8 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
     claim1 = _module("claim1_replanning", ROOT / "benchmarks" / "claims" / "claim1_replanning.py")
     runs = tmp_path / "runs"
     assert claim1.planet_models(runs, 0, early_steps=400) == ((run, "at400"), (run, None))
+    # late: the checkpoint kept at late_steps where the run went past it (a resumed run), else its latest
+    assert claim1.planet_models(runs, 0, early_steps=400, late_steps=800) == ((run, "at400"), (run, "at800"))
     assert load_agent(run, checkpoint="at400").updates == 0 and load_agent(run).updates == 5
     assert claim1.planet_models(runs, 1, early_steps=400) is None
     for name in ("planet_swingup_s1", "planet_swingup_s1_at400"):

@@ -15,7 +15,9 @@ within each plan), with the same planner for every model of a panel:
 - ``planet``: PlaNet on dm_control cartpole-swingup from pixels (``benchmarks/planet.py``'s runs, small
   preset, CEM H 12): the model after 10k env steps (early: the run's ``checkpoints/at10000``, kept by the run
   itself, or the copy ``planet_swingup_sN_at10000`` that the script made before it ran its seeds as a sweep) and
-  after 50k (late, the run's latest checkpoint), 2 noise-free episodes each; a seed without both is skipped.
+  after 50k (late: ``checkpoints/at50000``, else the run's latest), 2 noise-free episodes each; a seed without
+  both is skipped. Every sweep of ``benchmarks/planet.py`` on swing-up is searched (``planet_swingup_*sweep_*``,
+  variants too); of several, the one whose latest checkpoint is newest.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def pets_part(seeds: list[int], quick: bool, steps: int) -> dict:
 def planet_part(seeds: list[int], quick: bool, runs: Path, episodes: int = 2) -> dict:
     from recede.algos import load_agent
 
-    out = {"k": ks(12), "models": {"early (10k env steps)": [], "late (its last checkpoint)": []}, "seeds": [],
+    out = {"k": ks(12), "models": {"early (10k env steps)": [], "late (50k env steps)": []}, "seeds": [],
            "runs": []}
     for seed in seeds:
         models = planet_models(runs, seed)
@@ -96,21 +98,22 @@ def planet_part(seeds: list[int], quick: bool, runs: Path, episodes: int = 2) ->
     return out
 
 
-def planet_models(runs: Path, seed: int, early_steps: int = 10_000
+def planet_models(runs: Path, seed: int, early_steps: int = 10_000, late_steps: int = 50_000
                   ) -> tuple[tuple[Path, str | None], tuple[Path, str | None]] | None:
     """``((run, checkpoint), (run, checkpoint))`` of seed ``seed``'s early (``early_steps`` env steps) and late
     models for :func:`~recede.algos.load_agent`: the newest run of ``benchmarks/planet.py``'s sweeps under ``runs``
-    that kept ``checkpoints/at10000``, else the run and its ``_at10000`` copy that the script wrote before it ran
+    (any variant) that kept ``checkpoints/at<early_steps>``, late at ``at<late_steps>`` where kept (a run resumed
+    past it), else its latest; failing that, the run and its ``_at10000`` copy that the script wrote before it ran
     its seeds as a sweep (``None``: neither)."""
-    kept = f"at{early_steps}"
-    candidates = [*runs.glob(f"planet_swingup_sweep_*/dmc_cartpole-swingup/*/seed-{seed}"),
+    kept, late = f"at{early_steps}", f"at{late_steps}"
+    candidates = [*runs.glob(f"planet_swingup_*sweep_*/dmc_cartpole-swingup/*/seed-{seed}"),
                   *runs.glob(f"planet_swingup_*_s{seed}")]  # sweeps, and single runs that keep checkpoints
     swept = [d for d in candidates
              if (d / "checkpoints" / kept / "state.json").is_file()
              and (d / "checkpoints" / "latest" / "state.json").is_file()]
     if swept:
         d = max(swept, key=lambda d: (d / "checkpoints" / "latest" / "state.json").stat().st_mtime)
-        return (d, kept), (d, None)
+        return (d, kept), (d, late if (d / "checkpoints" / late / "state.json").is_file() else None)
     early, late = runs / f"planet_swingup_s{seed}_{kept}", runs / f"planet_swingup_s{seed}"
     if (early / "config.json").is_file() and (late / "config.json").is_file():
         return (early, None), (late, None)
