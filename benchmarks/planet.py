@@ -29,6 +29,7 @@ import glob
 import json
 import re
 import shlex
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -42,7 +43,8 @@ from _sweep import add_sweep_options, check_done, sweep_name, train_sweep  # noq
 
 from recede._io import atomic_write_json, read_json  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parent / "results"
+RESULTS = DEFAULT_RESULTS = Path(__file__).resolve().parent / "results"
+DOCS_FIGURE = Path(__file__).resolve().parents[1] / "docs" / "assets" / "planet_curves.png"
 REFERENCE = Path("/work/shared/reference-results/dmc_vision")
 REFERENCE_METHODS = ("dreamerv3", "drqv2", "curl", "sac")
 TARGETS = {"swingup": 300.0, "balance": 600.0}  # issue 15 §4, at 50k env steps
@@ -475,6 +477,8 @@ def report() -> None:
     fig.tight_layout()
     fig.savefig(RESULTS / "planet_curves.png", dpi=110)
     plt.close(fig)
+    if RESULTS == DEFAULT_RESULTS:  # the documentation site's copy (it only sees files under docs/)
+        shutil.copyfile(RESULTS / "planet_curves.png", DOCS_FIGURE)
     print(f"\nfigure: {RESULTS / 'planet_curves.png'}")
 
 
