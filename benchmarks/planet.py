@@ -58,8 +58,8 @@ def train_seeds(task: str, seeds: list[int], steps: int, preset: str, eval_every
     directory of its own; then write each seed's result file from its run directory. ``out``: the sweep directory
     (default ``RESULTS/runs/planet_TASK_sweep_sSEEDS``; an existing sweep there is resumed). ``env`` replaces
     ``dmc:cartpole-TASK`` (smoke tests). ``variant``: a setting other than the preset's, its flags ``extra``
-    (``--size medium``, ``--set updates_per_episode=100``) added to every run; its files are named
-    ``planet_TASK_VARIANT_sN.json``."""
+    (``--size medium``, ``--action-repeat 4``, ``--set updates_per_episode=100``) added to every run; its files are
+    named ``planet_TASK_VARIANT_sN.json``."""
     env = env or f"dmc:cartpole-{task}"
     flags = ["--preset", preset, "--steps", str(steps), "--eval-every", str(eval_every),
              "--eval-episodes", str(eval_episodes), "--set", f"keep_every={eval_every}", *extra]
@@ -496,6 +496,8 @@ def main() -> None:
     p.add_argument("--variant", default=None, help="name of a setting other than the preset's (with --size / --set); "
                    "its result files are planet_TASK_VARIANT_sN.json")
     p.add_argument("--size", default=None, help="the RSSM size (recede train planet --size), e.g. medium")
+    p.add_argument("--action-repeat", type=int, default=None, help="env steps per action (recede train planet "
+                   "--action-repeat; default: PlaNet's for the task, 8 for cartpole)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="NAME=VALUE",
                    help="any setting of the recipe (recede train planet --set), repeatable")
     p.add_argument("--from-run", type=Path, default=None, metavar="RUN_DIR",
@@ -571,9 +573,10 @@ def main() -> None:
         atomic_write_json(result_path(a.task, a.seeds[0], a.variant), res)
     else:
         extra = (["--size", a.size] if a.size else []) + [f for kv in a.settings for f in ("--set", kv)]
+        extra += ["--action-repeat", str(a.action_repeat)] if a.action_repeat is not None else []
         if extra and a.variant is None:
-            p.error("--size / --set: name the setting with --variant, so that its results do not replace the "
-                    "preset's")
+            p.error("--size / --action-repeat / --set: name the setting with --variant, so that its results do not "
+                    "replace the preset's")
         records = train_seeds(a.task, a.seeds, a.steps, a.preset, a.eval_every, a.eval_episodes, threads=a.threads,
                               out=a.out, workers=a.workers, executor=a.executor, env=a.env, variant=a.variant,
                               extra=extra)
