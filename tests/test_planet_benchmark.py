@@ -134,3 +134,13 @@ def test_the_seeds_train_as_a_sweep_into_the_same_result_files(tmp_path, monkeyp
     proc = subprocess.run([sys.executable, str(SCRIPT), "--budgets", str(run), "--plan-budgets", "8x2x9"], env=env,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "--plan-budgets" in proc.stderr and "elites <= samples" in proc.stderr
+
+
+def test_a_setting_other_than_the_presets_needs_a_variant_name(tmp_path):
+    """``--action-repeat`` / ``--size`` / ``--set`` change the run, so their results must not replace the preset's
+    files: without ``--variant`` the script refuses before training anything."""
+    for flags in (["--action-repeat", "4"], ["--set", "reward_scale=1"]):
+        proc = subprocess.run([sys.executable, str(SCRIPT), "--task", "balance", "--seeds", "0", *flags,
+                               "--results", str(tmp_path)], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and "--variant" in proc.stderr and "--action-repeat" in proc.stderr
+        assert not any(tmp_path.iterdir())
