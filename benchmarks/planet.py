@@ -493,8 +493,8 @@ def main() -> None:
     p.add_argument("--eval-episodes", type=int, default=5)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--env", default=None, help=argparse.SUPPRESS)  # smoke tests: pendulum-pixels
-    p.add_argument("--variant", default=None, help="name of a setting other than the preset's (with --size / --set); "
-                   "its result files are planet_TASK_VARIANT_sN.json")
+    p.add_argument("--variant", default=None, help="name of a setting other than the preset's (with --size / "
+                   "--action-repeat / --set); its result files are planet_TASK_VARIANT_sN.json")
     p.add_argument("--size", default=None, help="the RSSM size (recede train planet --size), e.g. medium")
     p.add_argument("--action-repeat", type=int, default=None, help="env steps per action (recede train planet "
                    "--action-repeat; default: PlaNet's for the task, 8 for cartpole)")
@@ -573,6 +573,8 @@ def main() -> None:
         atomic_write_json(result_path(a.task, a.seeds[0], a.variant), res)
     else:
         extra = (["--size", a.size] if a.size else []) + [f for kv in a.settings for f in ("--set", kv)]
+        if a.action_repeat is not None and a.action_repeat < 1:
+            p.error(f"--action-repeat: env steps per action, an int >= 1; got {a.action_repeat}")
         extra += ["--action-repeat", str(a.action_repeat)] if a.action_repeat is not None else []
         if extra and a.variant is None:
             p.error("--size / --action-repeat / --set: name the setting with --variant, so that its results do not "

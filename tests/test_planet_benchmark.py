@@ -144,3 +144,8 @@ def test_a_setting_other_than_the_presets_needs_a_variant_name(tmp_path):
                                "--results", str(tmp_path)], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and "--variant" in proc.stderr and "--action-repeat" in proc.stderr
         assert not any(tmp_path.iterdir())
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--task", "balance", "--seeds", "0", "--variant", "ar0",
+                           "--action-repeat", "0", "--results", str(tmp_path)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2 and "--action-repeat" in proc.stderr and ">= 1" in proc.stderr
+    assert not any(tmp_path.iterdir())
