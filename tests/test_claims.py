@@ -180,3 +180,37 @@ def test_a_run_of_some_parts_keeps_the_others_and_seeds_of_the_same_settings_add
     other = {"tdmpc2": {"settings": {**settings, "episodes": 5}, "by_seed": {"1": seed("s1")}}}
     assert list(merged_parts("claim2", args, other)["tdmpc2"]["by_seed"]) == ["1"]  # other settings: not mixed
     assert list(merged_parts("claim6", args, new)["tdmpc2"]["by_seed"]) == ["1", "2"]  # no earlier file
+
+
+def test_claim6_finds_finished_planet_runs_and_adds_their_seeds_up(claims, tmp_path):
+    """Claim 6's PlaNet part takes the finished runs of benchmarks/planet.py's sweeps (the preset's or a
+    variant's, kept apart) and keeps the tasks and seeds of earlier runs measured alike."""
+    from claim6_planning_vs_policy import merge_tasks, planet_run, task_key
+
+    runs = tmp_path / "runs"
+
+    def run(path: str, final_eval_at: int | None) -> Path:
+        d = runs / path
+        (d / "checkpoints" / "latest").mkdir(parents=True)
+        (d / "checkpoints" / "latest" / "state.json").write_text(json.dumps({"final_eval_at": final_eval_at}))
+        return d
+
+    preset = run("planet_balance_sweep_s0/dmc_cartpole-balance/default/seed-0", 50_000)
+    medium = run("planet_balance_medium_sweep_s1/dmc_cartpole-balance/default/seed-1", 50_000)
+    run("planet_balance_medium_sweep_s2/dmc_cartpole-balance/default/seed-2", None)  # still training
+    single = run("planet_swingup_s0", 50_000)
+    assert planet_run(runs, "balance", 0) == preset and planet_run(runs, "balance", 1) is None
+    assert planet_run(runs, "balance", 1, "medium") == medium and planet_run(runs, "balance", 0, "medium") is None
+    assert planet_run(runs, "balance", 2, "medium") is None and planet_run(runs, "swingup", 0) == single
+    assert task_key("balance", None) == "cartpole-balance"
+    assert task_key("balance", "medium") == "cartpole-balance [medium]"
+
+    old = {"updates": 3000, "episodes": 3, "tasks": {"cartpole-swingup": {"0": "s0"}, "cartpole-balance": {"0": "b0"}}}
+    new = {"updates": 3000, "episodes": 3, "tasks": {"cartpole-balance [medium]": {"2": "m2", "1": "m1"},
+                                                     "cartpole-balance": {"0": "b0 again"}}}
+    merged = merge_tasks(old, new)
+    assert merged["tasks"] == {"cartpole-swingup": {"0": "s0"}, "cartpole-balance": {"0": "b0 again"},
+                               "cartpole-balance [medium]": {"1": "m1", "2": "m2"}}
+    assert list(merged["tasks"]["cartpole-balance [medium]"]) == ["1", "2"]
+    assert "3000 updates" in merged["budget"] and "cartpole-balance [medium] seeds 1, 2" in merged["budget"]
+    assert merge_tasks({**old, "updates": 500}, new)["tasks"] == new["tasks"]  # trained otherwise: not mixed

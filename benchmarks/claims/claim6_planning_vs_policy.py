@@ -3,6 +3,7 @@
     python benchmarks/claims/claim6_planning_vs_policy.py                  # both parts, seeds 0 1 2
     python benchmarks/claims/claim6_planning_vs_policy.py --parts tdmpc2   # one part (the other's results are kept)
     python benchmarks/claims/claim6_planning_vs_policy.py --quick          # smoke run (debug models)
+    python benchmarks/claims/claim6_planning_vs_policy.py --parts planet --planet-tasks balance --planet-variant medium
 
 - ``planet``: on each trained PlaNet RSSM of ``benchmarks/planet.py`` (small preset, dm_control cartpole from
   pixels, 50k env steps), a Dreamer-style actor and value (``recede.algos.planet.LatentActorCritic``: 2 × 200 ELU,
@@ -11,7 +12,10 @@
   the same evaluation episodes: the actor's mode (one forward pass per action) against CEM planning on the same
   RSSM (the recipe's: H 12, 400 candidates × 5 iterations) — return and ms per action. The actor is also evaluated
   along its training (return vs updates): how much offline gradient training a policy needs to match online
-  sampling. ``--quick``: a debug pixel pendulum.
+  sampling. The runs are found under ``--runs`` (:func:`planet_run`: a sweep's seed or a single run, finished);
+  ``--planet-variant medium`` takes those of ``benchmarks/planet.py --variant medium`` (64 × 64 frames) instead,
+  kept apart in the results as ``cartpole-TASK [medium]``; tasks and seeds of earlier runs of this part are kept
+  (``--planet-tasks balance --seeds 1`` adds one). ``--quick``: a debug pixel pendulum.
 - ``tdmpc2``: TD-MPC2's own amortised policy, the policy prior that its update trains beside the model (to
   maximise Q), against its MPPI planning on the same model, at each checkpoint kept along training
   (``claims/_tdmpc2.py``'s runs, shared with claim 2: ``benchmarks/tdmpc2.py``'s reacher-easy by default, small
@@ -27,12 +31,13 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-from _run import HERE, parser, stamped, start
+from _run import HERE, parser, previous, stamped, start
 from _tdmpc2 import QUICK_MAX_STEPS, add_arguments, episode_count, evaluate_episodes, run_parts, runs
 
 RUNS = HERE.parent / "results" / "runs"
@@ -96,6 +101,41 @@ def one(agent, *, updates: int, checkpoints: int, episodes: int, seed: int, quic
             "planner_ms_per_action": plan_ms, "actor_train_s_shared_machine": train_s, "curve": curve}
 
 
+def planet_run(runs: Path, task: str, seed: int, variant: str | None = None) -> Path | None:
+    """The newest finished run (final evaluation done) of seed ``seed`` of ``benchmarks/planet.py`` on
+    cartpole-``task`` under ``runs``: the preset's (``variant`` ``None``) or a variant's (``--variant`` there), a
+    sweep's seed (``planet_TASK[_VARIANT]_sweep_s*/dmc_cartpole-TASK/*/seed-N``) or a single run
+    (``planet_TASK[_VARIANT]_sN``); ``None``: none."""
+    stem = f"planet_{task}" + (f"_{variant}" if variant else "")
+    candidates = [*runs.glob(f"{stem}_sweep_s*/dmc_cartpole-{task}/*/seed-{seed}"), runs / f"{stem}_s{seed}"]
+    done = []
+    for d in candidates:
+        state = d / "checkpoints" / "latest" / "state.json"
+        if state.is_file() and json.loads(state.read_text()).get("final_eval_at") is not None:
+            done.append(d)
+    return max(done, key=lambda d: (d / "checkpoints" / "latest" / "state.json").stat().st_mtime) if done else None
+
+
+def task_key(task: str, variant: str | None) -> str:
+    """The result file's name of a task's runs: ``cartpole-TASK``, with ``[VARIANT]`` for a variant's."""
+    return f"cartpole-{task}" + (f" [{variant}]" if variant else "")
+
+
+def merge_tasks(previous: dict | None, part: dict) -> dict:
+    """``part`` with the tasks and seeds of ``previous`` (the planet part of the last result file) that it did not
+    rerun, where both trained and evaluated alike (``updates``, ``episodes``), and its budget said for all of them:
+    runs of other tasks, variants or seeds add up."""
+    alike = previous and all(previous.get(k) == part[k] for k in ("updates", "episodes"))
+    tasks = {task: dict(by_seed) for task, by_seed in (previous["tasks"] if alike else {}).items()}
+    for task, by_seed in part["tasks"].items():
+        tasks[task] = dict(sorted({**tasks.get(task, {}), **by_seed}.items(), key=lambda kv: int(kv[0])))
+    seeds = "; ".join(f"{task} seeds {', '.join(by_seed)}" for task, by_seed in tasks.items())
+    budget = (f"PlaNet RSSMs of benchmarks/planet.py (small preset, 50k env steps; [medium]: 64 × 64 frames); "
+              f"actor-critic {part['updates']} updates in imagination (H 15, 16×32 posterior starts); CEM H 12 × "
+              f"400 × 5 it.; {part['episodes']} evaluation episodes each; {seeds}")
+    return {**part, "tasks": tasks, "budget": budget}
+
+
 def planet_part(args: argparse.Namespace) -> dict | None:
     """The actor trained in imagination vs CEM on each PlaNet run found (``None``: none found)."""
     from recede.algos import PlaNet, load_agent, planet_preset
@@ -108,27 +148,28 @@ def planet_part(args: argparse.Namespace) -> dict | None:
         results["pendulum-pixels (debug)"] = {"0": one(agent, updates=4, checkpoints=2, episodes=1, seed=0,
                                                         quick=True)}
     else:
-        for task in TASKS:
+        for task in args.planet_tasks:
             for seed in args.seeds:
-                d = args.runs / f"planet_{task}_s{seed}"
-                if not (d / "checkpoints" / "latest" / "state.json").is_file():
-                    print(f"{d}: no finished run, skipped", flush=True)
+                d = planet_run(args.runs, task, seed, args.planet_variant)
+                key = task_key(task, args.planet_variant)
+                if d is None:
+                    print(f"{key} seed {seed}: no finished run of benchmarks/planet.py in {args.runs}, skipped",
+                          flush=True)
                     continue
-                print(f"cartpole-{task} seed {seed}", flush=True)
+                print(f"{key} seed {seed}: {d}", flush=True)
                 agent = load_agent(d)
                 agent.buffer = ReplayBuffer(d / "replay", obs_dtype=np.uint8)  # a loaded agent holds no replay
                 r = one(agent, updates=args.updates, checkpoints=6, episodes=args.episodes, seed=seed, quick=False)
+                r["run"], r["size"], r["frame_size"] = str(d), agent.config.size, agent.config.image_size
                 agent.close()
-                results.setdefault(f"cartpole-{task}", {})[str(seed)] = r
+                results.setdefault(key, {})[str(seed)] = r
                 print(f"  actor {np.mean(r['actor_returns']):.1f} ({r['actor_ms_per_action']:.1f} ms/action) vs "
                       f"CEM {np.mean(r['planner_returns']):.1f} ({r['planner_ms_per_action']:.0f} ms/action)",
                       flush=True)
     if not results:
         return None
-    budget = (f"PlaNet small RSSMs (50k env steps); actor-critic {args.updates} updates in imagination (H 15, "
-              f"16×32 posterior starts); CEM H 12 × 400 × 5 it.; {args.episodes} evaluation episodes each; seeds "
-              + ", ".join(sorted({s for r in results.values() for s in r})))
-    return stamped({"budget": budget, "tasks": results}, args)
+    part = stamped({"tasks": results, "updates": args.updates, "episodes": args.episodes}, args)
+    return merge_tasks(None if args.quick else previous("claim6", args).get("parts", {}).get("planet"), part)
 
 
 def tdmpc2_part(args: argparse.Namespace) -> dict:
@@ -193,6 +234,10 @@ def main() -> None:
     p.add_argument("--updates", type=int, default=3000, help="PlaNet: actor-critic updates in imagination")
     p.add_argument("--episodes", type=int, default=3, help="PlaNet: evaluation episodes per method")
     p.add_argument("--runs", type=Path, default=RUNS, help="where benchmarks/planet.py's run directories are")
+    p.add_argument("--planet-tasks", nargs="+", choices=TASKS, default=list(TASKS), help="PlaNet: the tasks")
+    p.add_argument("--planet-variant", default=None,
+                   help="PlaNet: the runs of benchmarks/planet.py's --variant NAME (default: the preset's); their "
+                        "results are kept apart, as cartpole-TASK [NAME]")
     add_arguments(p, episodes=10)
     args = p.parse_args()
     start(args)
