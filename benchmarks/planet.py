@@ -2,7 +2,7 @@
 
     python benchmarks/planet.py --task swingup --seeds 0 1 2   # small preset, 50k env steps (~1 h a seed, 2 cores)
     python benchmarks/planet.py --report        # table + PNG against the published pixel curves
-    python benchmarks/planet.py --speed         # ms per planning step and per update (small; --preset to change)
+    python benchmarks/planet.py --speed         # ms per planning step and per update (small; --preset / --size)
     python benchmarks/planet.py --trust RUN_DIR # predicted vs real reward, k = 1..50 steps open-loop
     python benchmarks/planet.py --horizons RUN_DIR --checkpoints at30000,latest   # the same weights planned H ahead
     python benchmarks/planet.py --budgets RUN_DIR --plan-budgets 400x5x40,1000x10x100   # ... with a larger search
@@ -109,13 +109,15 @@ def _median(rows: list[dict], key: str) -> float | None:
     return round(float(np.median(vals)), 1) if vals else None
 
 
-def speed(preset: str, env: str, repeats: int) -> dict:
-    """Min over ``repeats`` of one planning step (float32 and bfloat16) and of one update, after the seed episodes."""
+def speed(preset: str, env: str, repeats: int, size: str | None = None) -> dict:
+    """Min over ``repeats`` of one planning step (float32 and bfloat16) and of one update, after the seed episodes;
+    ``size``: the RSSM instead of the preset's (``results/planet_speed_PRESET_SIZE.json``)."""
     from recede.algos import PlaNet, planet_preset
 
-    out: dict = {"preset": preset, "env": env}
+    out: dict = {"preset": preset, "env": env, "size": size or planet_preset(env, preset).size}
+    sized = {"size": size} if size else {}
     for precision in ("float32", "bfloat16"):
-        agent = PlaNet(config=planet_preset(env, preset, precision=precision, final_eval_episodes=0))
+        agent = PlaNet(config=planet_preset(env, preset, precision=precision, final_eval_episodes=0, **sized))
         agent.learn(agent.config.seed_episodes * agent.episode_limit * agent.action_repeat)  # seed episodes only
         frames = [e for e in agent.buffer.episodes[0].obs[:repeats + 1]]
         agent.reset(0)
@@ -133,21 +135,19 @@ def speed(preset: str, env: str, repeats: int) -> dict:
                 agent.update()
                 times.append(time.perf_counter() - t0)
             out["update_ms"] = round(1000 * min(times), 1)
-    out.update(rollout_step(preset, batch=1000, repeats=max(repeats, 20)))
+    out.update(rollout_step(out["size"], batch=1000, repeats=max(repeats, 20)))
     out.update(command=" ".join(sys.argv), provenance=provenance())
-    atomic_write_json(RESULTS / f"planet_speed_{preset}.json", out)
+    atomic_write_json(RESULTS / f"planet_speed_{preset}{f'_{size}' if size else ''}.json", out)
     return out
 
 
-def rollout_step(preset: str, batch: int, repeats: int) -> dict:
-    """Median ms of one imagined step (prior + reward) of the preset's RSSM at ``batch`` rows, beside the floor:
+def rollout_step(size: str, batch: int, repeats: int) -> dict:
+    """Median ms of one imagined step (prior + reward) of an RSSM of ``size`` at ``batch`` rows, beside the floor:
     the same layers called directly in plain torch (no protocol, no checks, no state structure)."""
     import torch.nn.functional as F
 
-    from recede.algos import planet_preset
     from recede.models._rssm import RSSM, RSSM_SIZES, RSSMConfig, RSSMState
 
-    size = planet_preset("dmc:cartpole-swingup", preset).size
     out: dict = {"rollout_batch": batch}
     for dtype in (torch.float32, torch.bfloat16):
         m = RSSM(RSSMConfig(action_dim=1, **RSSM_SIZES[size])).to(dtype).eval()
@@ -539,7 +539,7 @@ def main() -> None:
     if a.report:
         return report()
     if a.speed:
-        res = speed(a.preset, a.speed_env, a.repeats)
+        res = speed(a.preset, a.speed_env, a.repeats, a.size)
     elif a.horizons:
         try:
             hs = [int(h) for h in a.plan_horizons.split(",") if h.strip()]

@@ -149,3 +149,19 @@ def test_a_setting_other_than_the_presets_needs_a_variant_name(tmp_path):
                           timeout=120)
     assert proc.returncode == 2 and "--action-repeat" in proc.stderr and ">= 1" in proc.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_speed_measures_the_preset_or_another_rssm_size(tmp_path, monkeypatch):
+    """``--speed``: planning, update and the rollout step against plain torch, at the preset's RSSM or at
+    ``--size`` (a result file of its own, the size said in it)."""
+    bench = _module("planet_benchmark", SCRIPT)
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    monkeypatch.setattr(sys, "argv", ["benchmarks/planet.py", "--speed"])
+    out = bench.speed("debug", "pendulum-pixels", repeats=2, size="debug")
+    assert out["size"] == "debug" and out["rollout_batch"] == 1000
+    for key in ("plan_ms_float32", "plan_ms_bfloat16", "update_ms", "rssm_step_ms_float32",
+                "plain_torch_step_ms_float32"):
+        assert out[key] > 0, key
+    assert json.loads((tmp_path / "planet_speed_debug_debug.json").read_text())["size"] == "debug"
+    assert bench.speed("debug", "pendulum-pixels", repeats=2)["size"] == "debug"  # the preset's own
+    assert (tmp_path / "planet_speed_debug.json").is_file()

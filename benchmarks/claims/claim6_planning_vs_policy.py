@@ -203,7 +203,7 @@ def planet_panels(part: dict) -> list[dict]:
         x = [c["updates"] for c in by_seed[seeds[0]]["curve"]]
         curves = [[c["return"] for c in by_seed[s]["curve"]] for s in seeds]
         planned = [np.mean(by_seed[s]["planner_returns"]) for s in seeds]
-        panels.append({"title": f"{task}: actor trained in imagination vs CEM", "xlabel": "actor-critic updates",
+        panels.append({"title": f"{task}: actor vs CEM on its RSSM", "xlabel": "actor-critic updates",
                        "ylabel": "return", "series": {"actor (mode)": (x, curves)},
                        "hline": (float(np.mean(planned)), f"CEM planning on the same RSSM ({np.mean(planned):.0f})")})
     return panels
@@ -230,7 +230,9 @@ def tdmpc2_panel(part: dict) -> dict:
 
 def main() -> None:
     p = parser(__doc__)
-    p.add_argument("--parts", nargs="+", choices=("planet", "tdmpc2"), default=["planet", "tdmpc2"])
+    p.add_argument("--parts", nargs="*", choices=("planet", "tdmpc2"), default=["planet", "tdmpc2"],
+                   help="parts to run (default: both; the other is kept from the last result file; none: redraw "
+                        "the figure from it)")
     p.add_argument("--updates", type=int, default=3000, help="PlaNet: actor-critic updates in imagination")
     p.add_argument("--episodes", type=int, default=3, help="PlaNet: evaluation episodes per method")
     p.add_argument("--runs", type=Path, default=RUNS, help="where benchmarks/planet.py's run directories are")
