@@ -42,6 +42,22 @@ def test_sequences_come_from_one_episode():
         buf.sample_sequences(1, 11, rng=np.random.default_rng(0))
 
 
+def test_sequence_weights_choose_episodes_and_are_checked():
+    buf = ReplayBuffer()
+    _fill(buf, [2, 10, 6])
+    seq = buf.sample_sequences(200, 4, rng=np.random.default_rng(0), weights=np.array([1.0, 0.0, 1.0]))
+    assert set(seq.episode.tolist()) == {2}  # episode 0 is too short, episode 1 weighs nothing
+    # equal weights per window are the unweighted draw, the same chunks from the same generator
+    a = buf.sample_sequences(32, 4, rng=np.random.default_rng(1))
+    b = buf.sample_sequences(32, 4, rng=np.random.default_rng(1), weights=np.full(3, 0.5))
+    np.testing.assert_array_equal(a.obs, b.obs)
+    for bad in (np.ones(2), np.array([1.0, -1.0, 1.0]), np.array([1.0, np.nan, 1.0])):
+        with pytest.raises(ValueError, match="weights must be 3 finite numbers"):
+            buf.sample_sequences(1, 4, rng=np.random.default_rng(0), weights=bad)
+    with pytest.raises(ValueError, match="no weight"):
+        buf.sample_sequences(1, 4, rng=np.random.default_rng(0), weights=np.array([1.0, 0.0, 0.0]))
+
+
 def test_persisted_buffer_reloads_identically(tmp_path):
     buf = ReplayBuffer(tmp_path)
     _fill(buf, [3, 4])

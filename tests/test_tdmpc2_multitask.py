@@ -7,6 +7,7 @@ The one-task model's behaviour is pinned by ``tests/test_tdmpc2_golden.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -379,6 +380,25 @@ def test_a_per_task_q_scale_trains_saves_and_resumes_and_a_bad_one_is_named(tmp_
 
 
 # ---------------------------------------------------------------------------------------------- the CLI
+def test_task_sampling_gives_each_task_an_equal_share_of_the_batch_and_a_bad_one_is_named():
+    agent = mt_agent(MIXED, steps=80, task_sampling="tasks")
+    agent.learn()
+    lengths = {0: 0, 1: 0}
+    for e in agent.buffer:  # the tasks' episodes differ in length (cartpole 20 agent steps, reacher 10)
+        lengths[e.info["task"]] += len(e) - agent.config.horizon + 1
+    assert lengths[0] != lengths[1]
+    w = agent._task_weights()
+    share = [sum(w[i] * (len(e) - agent.config.horizon + 1) for i, e in enumerate(agent.buffer)
+                 if e.info["task"] == t) for t in (0, 1)]
+    np.testing.assert_allclose(share, [1.0, 1.0])
+    agent.config = dataclasses.replace(agent.config, batch_size=4000)
+    *_, task = agent._batch()
+    assert abs(float(task.float().mean()) - 0.5) < 0.03  # half the batch from each task
+    assert mt_agent(MIXED)._task_weights() is None  # the default draws every stored window alike
+    with pytest.raises(ValueError, match="task_sampling must be 'transitions' or 'tasks'"):
+        mt_agent(MIXED, task_sampling="task")
+
+
 def _cli(*args: str):
     return CliRunner().invoke(cli, list(args))
 

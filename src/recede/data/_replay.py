@@ -319,11 +319,13 @@ class ReplayBuffer:
             terminated=np.concatenate([e.terminated for e in eps]),
         )
 
-    def sample_sequences(self, batch_size: int, length: int, *, rng: np.random.Generator) -> Sequences:
+    def sample_sequences(self, batch_size: int, length: int, *, rng: np.random.Generator,
+                         weights: np.ndarray | None = None) -> Sequences:
         """``batch_size`` chunks of ``length`` steps (``T = length``, aligned as :class:`Sequences` says).
 
         A chunk lies inside one episode (it never crosses an episode's end): only episodes with at least
-        ``length`` steps are used, and starts are weighted so that every valid window is equally likely.
+        ``length`` steps are used, and starts are weighted so that every valid window is equally likely, or,
+        with ``weights [N]`` (one per stored episode, >= 0), each of an episode's windows weighs its entry.
         Only the chunks are gathered (copied), in the stored dtype: frames stay uint8.
         """
         if length < 1 or batch_size < 1:
@@ -333,7 +335,16 @@ class ReplayBuffer:
         if not eps:
             raise ValueError(f"no stored episode has {length} steps")
         windows = np.array([len(e) - length + 1 for e in eps], dtype=np.float64)
-        which = rng.choice(len(eps), size=batch_size, p=windows / windows.sum())
+        p = windows
+        if weights is not None:
+            w = np.asarray(weights, dtype=np.float64)
+            if w.shape != (len(self.episodes),) or not np.all(np.isfinite(w)) or np.any(w < 0):
+                raise ValueError(f"weights must be {len(self.episodes)} finite numbers >= 0 (one per stored "
+                                 f"episode), got shape {w.shape}")
+            p = windows * w[index]
+            if not p.sum() > 0:
+                raise ValueError(f"weights give no weight to any episode with {length} steps")
+        which = rng.choice(len(eps), size=batch_size, p=p / p.sum())
         starts = rng.integers(0, windows[which].astype(np.int64))
         obs, act, rew, term = [], [], [], []
         for i, s in zip(which, starts, strict=True):

@@ -312,7 +312,7 @@ class TDMPC2(StepBudgetAgent):
     def _batch(self) -> tuple[torch.Tensor, ...]:
         c = self.config
         rng = np.random.default_rng([c.seed, self.updates])
-        seq = self.buffer.sample_sequences(c.batch_size, c.horizon, rng=rng)
+        seq = self.buffer.sample_sequences(c.batch_size, c.horizon, rng=rng, weights=self._task_weights())
         dev = self.device
 
         def t(x: np.ndarray, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -325,6 +325,17 @@ class TDMPC2(StepBudgetAgent):
         task = torch.as_tensor([int(self.buffer.episodes[e].info.get("task", 0)) for e in seq.episode],
                                dtype=torch.long, device=dev)
         return (*out, task)
+
+    def _task_weights(self) -> np.ndarray | None:
+        """Per-episode sampling weights ``[N]`` for ``task_sampling="tasks"``: each episode's windows weigh the
+        inverse of its task's stored windows, so every task with data gets an equal share (else ``None``)."""
+        if len(self.tasks) == 1 or self.config.task_sampling == "transitions":
+            return None
+        h = self.config.horizon
+        task = np.array([int(e.info.get("task", 0)) for e in self.buffer.episodes])
+        windows = np.array([max(len(e) - h + 1, 0) for e in self.buffer.episodes], dtype=np.float64)
+        per_task = np.bincount(task, weights=windows, minlength=len(self.tasks))
+        return np.where(per_task[task] > 0, 1.0 / np.maximum(per_task[task], 1.0), 0.0)
 
     def update(self) -> dict[str, float]:
         """One TD-MPC2 update: model (consistency, reward, value[, termination]), then policy, then EMA."""

@@ -104,6 +104,9 @@ class TDMPC2Config(RecipeConfig):
         q_scale: the scale of Q in the policy loss: ``"shared"`` (TD-MPC2's: one running 5–95 percentile range
             over every task's samples) or ``"task"`` (one per task, so a sparse-reward task's Q is not divided by
             a dense one's range). One-task runs: the same either way.
+        task_sampling: how a multi-task batch is drawn from the one replay: ``"transitions"`` (TD-MPC2's: every
+            stored window alike, so each task in proportion to its stored agent steps) or ``"tasks"`` (each task
+            an equal share of the batch in expectation, however long its episodes). One-task runs: the same.
     """
 
     env: str
@@ -149,6 +152,7 @@ class TDMPC2Config(RecipeConfig):
     task_dim: int | None = None
     action_mask: bool = True
     q_scale: str = "shared"
+    task_sampling: str = "transitions"
 
     RECIPE: ClassVar[str] = "TD-MPC2"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
@@ -181,6 +185,8 @@ class TDMPC2Config(RecipeConfig):
             raise ValueError(f"task_dim must be None or an int >= 0, got {self.task_dim!r}")
         if self.q_scale not in ("shared", "task"):
             raise ValueError(f"q_scale must be 'shared' or 'task', got {self.q_scale!r}")
+        if self.task_sampling not in ("transitions", "tasks"):
+            raise ValueError(f"task_sampling must be 'transitions' or 'tasks', got {self.task_sampling!r}")
         if not 0 <= self.policy_samples < self.samples:
             raise ValueError(f"policy_samples must be in [0, samples={self.samples}), got {self.policy_samples}")
         if not 0 < self.rho <= 1:
