@@ -335,7 +335,7 @@ class TDMPC2(StepBudgetAgent):
         task = np.array([int(e.info.get("task", 0)) for e in self.buffer.episodes])
         windows = np.array([max(len(e) - h + 1, 0) for e in self.buffer.episodes], dtype=np.float64)
         per_task = np.bincount(task, weights=windows, minlength=len(self.tasks))
-        return np.where(per_task[task] > 0, 1.0 / np.maximum(per_task[task], 1.0), 0.0)
+        return 1.0 / np.maximum(per_task[task], 1.0)  # an episode of a task without windows has none itself
 
     def update(self) -> dict[str, float]:
         """One TD-MPC2 update: model (consistency, reward, value[, termination]), then policy, then EMA."""
