@@ -194,21 +194,25 @@ def report() -> None:
     table = []
     for (tasks, ablation, other, preset), rs in groups.items():
         for key in tasks.split("+"):
+            rs = sorted(rs, key=lambda r: r["seed"])
             rets = [r["per_task"][key]["final_return"] for r in rs]
             table.append(dict(tasks=tasks, ablation=ablation, other=other, preset=preset, task=key,
-                              seeds=sorted(r["seed"] for r in rs), returns=rets, mean_return=float(np.mean(rets)),
+                              seeds=[r["seed"] for r in rs], returns=rets, mean_return=float(np.mean(rets)),
                               min_return=float(np.min(rets)), max_return=float(np.max(rets)),
                               target=TASKS[key]["target"], single_task=single.get(key, {}).get("mean_return"),
                               single_task_seeds=single.get(key, {}).get("seeds"),
                               env_steps=[r["per_task"][key]["env_steps"] for r in rs],
                               wall_min=float(np.mean([r["wall_s"] for r in rs])) / 60,
                               stopped_early=any(r["stopped_early"] for r in rs)))
-    # what an ablation costs: its mean against the full model's on the same tasks and other settings
-    full = {(t["tasks"], t["other"], t["preset"], t["task"]): t["mean_return"]
+    # what an ablation costs: the full model's return minus its own, paired by seed (the same tasks, other settings
+    # and preset), over the seeds both have
+    full = {(t["tasks"], t["other"], t["preset"], t["task"]): dict(zip(t["seeds"], t["returns"], strict=True))
             for t in table if t["ablation"] == "none"}
     for t in table:
-        ref = full.get((t["tasks"], t["other"], t["preset"], t["task"]))
-        t["cost"] = None if t["ablation"] == "none" or ref is None else ref - t["mean_return"]
+        ref = full.get((t["tasks"], t["other"], t["preset"], t["task"]), {}) if t["ablation"] != "none" else {}
+        paired = [(s, ref[s] - r) for s, r in zip(t["seeds"], t["returns"], strict=True) if s in ref]
+        t["cost_seeds"] = [s for s, _ in paired]
+        t["cost"] = float(np.mean([c for _, c in paired])) if paired else None
     atomic_write_json(RESULTS / "tdmpc2_multitask.json", {"runs": table})
 
     def f(x: float | None, nd: int = 1) -> str:
@@ -217,20 +221,24 @@ def report() -> None:
     def met(t: dict) -> str:
         return "–" if t["target"] is None else ("met" if t["mean_return"] >= t["target"] else "missed")
 
+    def cost_seeds(t: dict) -> str:
+        return f" (seeds {', '.join(map(str, t['cost_seeds']))})" if t["cost"] is not None else ""
+
     lines = ["| tasks | ablation | other settings | task | seeds | mean return | min | max | target | | one-task "
              "(seeds) | ablation costs | wall min |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in table:
         lines.append(f"| {t['tasks']} | {t['ablation']} | {t['other']} | {t['task']} | "
                      f"{', '.join(map(str, t['seeds']))} | **{f(t['mean_return'])}** | {f(t['min_return'])} | "
                      f"{f(t['max_return'])} | {f(t['target'], 0)} | {met(t)} | {f(t['single_task'])} "
-                     f"({', '.join(map(str, t['single_task_seeds'] or [])) or '–'}) | {f(t['cost'])} | "
+                     f"({', '.join(map(str, t['single_task_seeds'] or [])) or '–'}) | {f(t['cost'])}{cost_seeds(t)} | "
                      f"{f(t['wall_min'])} |")
     (RESULTS / "tdmpc2_multitask.md").write_text(
         "# Multi-task TD-MPC2, small preset, CPU\n\nOne model for all the tasks of a row group, 20k env steps per task "
         "(episodes round-robin), each task's return the mean of 10 noise-free evaluation episodes at the end; "
         "the one-task column is benchmarks/tdmpc2.py's figure at the same per-task budget and action repeat. "
         "Ablations: `no-mask` leaves a smaller embodiment's padded action dims free; `no-embedding` has no task "
-        "embedding; their cost is the full model's mean minus theirs.\n\n" + "\n".join(lines)
+        "embedding; their cost is the full model's return minus theirs, paired by seed (the seeds in brackets).\n\n"
+        + "\n".join(lines)
         + "\n\n![curves](tdmpc2_multitask.png)\n")
     keys = list(dict.fromkeys(t["task"] for t in table))
     fig, axes = plt.subplots(1, len(keys), figsize=(6 * len(keys), 4))

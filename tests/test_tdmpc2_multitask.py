@@ -482,6 +482,7 @@ def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path
              mean_return=950.4),
         dict(task="reacher", action_repeat=4, seed_steps=None, tau=0.05, execute="mean",
              other="lr=0.001, std_min_start=0.5", seeds=[0, 1, 2, 3, 4], mean_return=596.7)]}))
+    results = {}
     for ablation in ("none", "no-mask"):
         res = bench.run(("balance", "reacher"), 0, 160, ablation=ablation, preset="debug", final_eval=1,
                         settings={"seed_steps": 30, "max_episode_steps": 20})
@@ -499,6 +500,13 @@ def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path
         if ablation == "none":  # a result of the floor before b4e0545 is kept as a row of its own
             bench.atomic_write_json(path.with_name(path.name.replace("_s0", "_floorall_s0")),
                                     {**res, "std_floor_clock": "all tasks"})
+        results[ablation] = res
+    # an ablation seed the full model lacks counts in the ablation's mean but not in its paired cost
+    lone = json.loads(json.dumps(results["no-mask"]))
+    lone["seed"] = 1
+    for key in lone["per_task"]:
+        lone["per_task"][key]["final_return"] = 12345.0
+    bench.atomic_write_json(bench.result_file(lone), lone)
     bench.report()
     md = (tmp_path / "tdmpc2_multitask.md").read_text()
     table = json.loads((tmp_path / "tdmpc2_multitask.json").read_text())["runs"]
@@ -508,8 +516,11 @@ def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path
     assert {(t["ablation"], t["task"]) for t in table} == {(a, k) for a in ("none", "no-mask")
                                                            for k in ("balance", "reacher")}
     assert all(t["single_task"] in (950.4, 596.7) for t in table)
-    costs = [t["cost"] for t in table if t["ablation"] == "no-mask"]
-    assert all(c is not None for c in costs) and "| no-mask |" in md and (tmp_path / "tdmpc2_multitask.png").is_file()
+    for t in (t for t in table if t["ablation"] == "no-mask"):
+        full, ablated = (results[a]["per_task"][t["task"]]["final_return"] for a in ("none", "no-mask"))
+        assert t["seeds"] == [0, 1] and t["mean_return"] == pytest.approx((ablated + 12345.0) / 2)
+        assert t["cost_seeds"] == [0] and t["cost"] == pytest.approx(full - ablated)
+    assert "| no-mask |" in md and "(seeds 0)" in md and (tmp_path / "tdmpc2_multitask.png").is_file()
 
 
 def test_the_multitask_benchmark_run_is_durable_and_resumes_where_it_stopped(tmp_path):
