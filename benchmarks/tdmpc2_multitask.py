@@ -175,6 +175,14 @@ def _single_task_figures() -> dict[str, dict]:
     return out
 
 
+def _train_s(res: dict) -> float:
+    """Seconds a result's training took: ``wall_s``, or for a resumed run (whose ``wall_s`` is its last call's only)
+    the sum of its episodes' times over every call."""
+    if not res.get("resumed_at_env_steps"):
+        return res["wall_s"]
+    return float(sum(r.get("episode_s") or 0.0 for r in res["rows"] if r["kind"] != "eval"))
+
+
 def report() -> None:
     import matplotlib
 
@@ -202,7 +210,7 @@ def report() -> None:
                               target=TASKS[key]["target"], single_task=single.get(key, {}).get("mean_return"),
                               single_task_seeds=single.get(key, {}).get("seeds"),
                               env_steps=[r["per_task"][key]["env_steps"] for r in rs],
-                              wall_min=float(np.mean([r["wall_s"] for r in rs])) / 60,
+                              wall_min=float(np.mean([_train_s(r) for r in rs])) / 60,
                               stopped_early=any(r["stopped_early"] for r in rs)))
     # what an ablation costs: the full model's return minus its own, paired by seed (the same tasks, other settings
     # and preset), over the seeds both have

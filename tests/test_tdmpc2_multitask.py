@@ -538,5 +538,9 @@ def test_the_multitask_benchmark_run_is_durable_and_resumes_where_it_stopped(tmp
     done = bench.run(("balance", "reacher"), 0, 120, final_eval=1, **kw)
     assert done["resumed_at_env_steps"] == first["env_steps"] and done["env_steps"] >= 240
     assert not done["stopped_early"] and [r["episode"] for r in done["rows"]] == list(range(len(done["rows"])))
+    # the report's wall time of a resumed run counts both calls' episodes, not only the last call's
+    episodes_s = sum(r["episode_s"] for r in done["rows"] if r["kind"] != "eval")
+    assert bench._train_s(done) == pytest.approx(episodes_s) and episodes_s > sum(
+        r["episode_s"] for r in done["rows"][len(first["rows"]):] if r["kind"] != "eval")
     with pytest.raises(SystemExit, match="--run-dir .* other settings .*lr"):
         bench.run(("balance", "reacher"), 0, 120, final_eval=0, **{**kw, "settings": {**kw["settings"], "lr": 3e-4}})
