@@ -201,8 +201,8 @@ def report() -> None:
         groups.setdefault(("+".join(r["tasks"]), r["ablation"], other, r["preset"]), []).append(r)
     table = []
     for (tasks, ablation, other, preset), rs in groups.items():
+        rs = sorted(rs, key=lambda r: r["seed"])
         for key in tasks.split("+"):
-            rs = sorted(rs, key=lambda r: r["seed"])
             rets = [r["per_task"][key]["final_return"] for r in rs]
             table.append(dict(tasks=tasks, ablation=ablation, other=other, preset=preset, task=key,
                               seeds=[r["seed"] for r in rs], returns=rets, mean_return=float(np.mean(rets)),
