@@ -535,8 +535,19 @@ def test_the_multitask_benchmark_run_is_durable_and_resumes_where_it_stopped(tmp
     kw = dict(preset="debug", settings={"seed_steps": 30, "max_episode_steps": 20}, run_dir=tmp_path / "run")
     first = bench.run(("balance", "reacher"), 0, 120, time_limit_min=1e-9, final_eval=0, **kw)  # stops after 1 ep
     assert first["stopped_early"] and 0 < first["env_steps"] < 240 and first["resumed_at_env_steps"] == 0
+    # a kill in reacher's first episode: its 3 steps so far stay in the replay, marked interrupted, without a row
+    from recede.data import ReplayBuffer
+
+    writer = ReplayBuffer(tmp_path / "run" / "replay").start_episode(
+        np.zeros(6, np.float32), info={"kind": "seed", "episode": 1, "task": 1})
+    for _ in range(3):
+        writer.add(np.zeros(2, np.float32), 0.0, np.zeros(6, np.float32), False, False)
+    del writer
     done = bench.run(("balance", "reacher"), 0, 120, final_eval=1, **kw)
-    assert done["resumed_at_env_steps"] == first["env_steps"] and done["env_steps"] >= 240
+    assert done["resumed_at_env_steps"] == first["env_steps"] + 3 * 4 and done["env_steps"] >= 240
+    # each task's steps come from the replay, the interrupted episode's included: they add up to the run's
+    assert sum(t["agent_steps"] for t in done["per_task"].values()) == done["agent_steps"]
+    assert sum(t["env_steps"] for t in done["per_task"].values()) == done["env_steps"]
     assert not done["stopped_early"] and [r["episode"] for r in done["rows"]] == list(range(len(done["rows"])))
     # the report's wall time of a resumed run counts both calls' episodes, not only the last call's
     episodes_s = sum(r["episode_s"] for r in done["rows"] if r["kind"] != "eval")
