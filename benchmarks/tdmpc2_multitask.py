@@ -119,11 +119,11 @@ def run(tasks: tuple[str, ...], seed: int, steps_per_task: int, *, ablation: str
         evals = agent.evaluate_returns(final_eval, seed=EVAL_SEED, task=name) if final_eval else []
         train = [r for r in agent.metrics if r["kind"] != "eval" and r["task"] == name]
         mpc = [r for r in train if r["kind"] == "mpc"]
-        # steps from the replay, not the metrics rows: an episode cut short by a stop (kept, marked interrupted,
-        # and counted in the run's env steps) has no row
+        # the agent's count from its replay, not the metrics rows: an episode cut short by a stop (kept, marked
+        # interrupted, and counted in the run's env steps) has no row
         index = agent.tasks.index(name)
-        agent_steps = sum(len(e) for e in agent.buffer if int(e.info.get("task", 0)) == index)
-        env_steps = agent_steps * agent.action_repeats[index]
+        env_steps = agent.task_env_steps()[index]
+        agent_steps = env_steps // agent.action_repeats[index]
         final = float(np.mean(evals or [r["ret"] for r in train[-2:]])) if evals or train else float("nan")
         per_task[key] = dict(env=name, env_steps=env_steps, agent_steps=agent_steps,
                              action_repeat=agent.action_repeats[index],
