@@ -4,6 +4,7 @@ environment steps per task, beside the one-task runs at the same per-task budget
     python benchmarks/tdmpc2_multitask.py --seed 0                          # balance + reacher, the full model
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation no-mask       # padded action dims left free
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation no-embedding  # no task embedding (task_dim=0)
+    python benchmarks/tdmpc2_multitask.py --seed 0 --ablation policy-mask   # the mask in the policy alone
     python benchmarks/tdmpc2_multitask.py --seed 0 --tasks balance,reacher,pendulum   # a third embodiment
     python benchmarks/tdmpc2_multitask.py --report                 # merge -> results/tdmpc2_multitask.{json,md,png}
     python benchmarks/tdmpc2_multitask.py --seed 0 --run-dir runs/mt_s0   # durable: the same command resumes it
@@ -24,8 +25,10 @@ agent steps (balance 2/3, reacher 1/3): each task gets as many sampled sequences
 
 Each task's figure is the mean of ``--final-eval`` (10) noise-free episodes at the end, as in benchmarks/tdmpc2.py.
 Ablations on the same seeds: ``no-mask`` (``action_mask=False``: the policy, MPPI and the seed actions leave a
-smaller embodiment's padded dims free, the env ignores them) and ``no-embedding`` (``task_dim=0``: tasks told apart
-only by their observations). ``--report`` puts every variant beside the one-task figures of
+smaller embodiment's padded dims free, the env ignores them), ``no-embedding`` (``task_dim=0``: tasks told apart
+only by their observations) and ``policy-mask`` (``action_mask="policy"``, the mask's parts apart: the policy's mean,
+std, noise and entropy masked as in the full model, MPPI's samples, the executed and the seed actions free, so the
+replay's padded dims vary as without the mask). ``--report`` puts every variant beside the one-task figures of
 results/tdmpc2.json (the same settings' groups).
 """
 
@@ -64,7 +67,8 @@ TASKS = {
 }
 DEFAULT_TASKS = ("balance", "reacher")
 SETTINGS = dict(lr=1e-3, std_min_start=0.5)  # the reacher figure's, for the whole model
-ABLATIONS = {"none": {}, "no-mask": dict(action_mask=False), "no-embedding": dict(task_dim=0)}
+ABLATIONS = {"none": {}, "no-mask": dict(action_mask=False), "no-embedding": dict(task_dim=0),
+             "policy-mask": dict(action_mask="policy")}
 EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed EVAL_SEED + i
 STEPS_PER_TASK = 20_000
 # results marked ``"std_floor_clock": "all tasks"`` were made before commit b4e0545, when the std-floor schedule
@@ -249,7 +253,8 @@ def report() -> None:
         "(episodes round-robin), each task's return the mean of 10 noise-free evaluation episodes at the end; "
         "the one-task column is benchmarks/tdmpc2.py's figure at the same per-task budget and action repeat. "
         "Ablations: `no-mask` leaves a smaller embodiment's padded action dims free; `no-embedding` has no task "
-        "embedding; their cost is the full model's return minus theirs, paired by seed (the seeds in brackets).\n\n"
+        "embedding; `policy-mask` masks the policy alone (planned, executed and seed actions free); their cost is "
+        "the full model's return minus theirs, paired by seed (the seeds in brackets).\n\n"
         + "\n".join(lines)
         + "\n\n![curves](tdmpc2_multitask.png)\n")
     keys = list(dict.fromkeys(t["task"] for t in table))

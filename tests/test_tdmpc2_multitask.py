@@ -340,16 +340,28 @@ def test_the_policy_prior_of_a_task_acts_in_its_own_dims_with_its_mask_and_embed
         agent.evaluate(1, seed=2, task="cartpole-balance", plan=False)
 
 
-@pytest.mark.parametrize("ablation", [dict(action_mask=False), dict(task_dim=0)])
+@pytest.mark.parametrize("ablation", [dict(action_mask=False), dict(action_mask="policy"), dict(task_dim=0)])
 def test_ablations_train(ablation):
     agent = mt_agent(MIXED, steps=80, **ablation)
-    if "task_dim" in ablation:
-        assert agent.model._task_emb is None and agent.model._action_masks is not None
-    else:
-        assert agent.model._task_emb is not None and agent.model._action_masks is None
-        assert agent.model.for_task(0).action_mask is None
+    mask = ablation.get("action_mask", True)
+    assert (agent.model._task_emb is None) == ("task_dim" in ablation)
+    assert (agent.model._action_masks is None) == (mask is False)  # "policy": the model's policy is masked
+    # the planners see a mask only with the whole mask; "policy" leaves MPPI's samples free
+    assert all((mpc.model.action_mask is None) == (mask is not True) for mpc in agent.mpcs)
     rows = agent.learn()
     assert agent.updates > 0 and all(np.isfinite(r["ret"]) for r in rows)
+    padded = [e.action[:, 1:] for e in agent.buffer if e.info["task"] == 0]  # cartpole's padded action dim
+    assert all((a == 0).all() for a in padded) == (mask is True)  # free in the replay (seed and planned) otherwise
+    obs = np.zeros(4, np.float32)
+    sampled = agent.act(obs, plan=False, explore=True, task=0)
+    assert (sampled[1:] == 0).all() == (mask is not False)  # the policy's own mask
+    assert (agent.act(obs, explore=True, task=0)[1:] == 0).all() == (mask is True)
+
+
+def test_a_bad_action_mask_setting_is_refused_by_name():
+    for bad in ("plan", 1, None):
+        with pytest.raises(ValueError, match="action_mask"):
+            tdmpc2_preset(MIXED, "debug", action_mask=bad)
 
 
 def test_a_per_task_q_scale_tracks_each_tasks_range_and_divides_each_sample_by_its_own():

@@ -244,15 +244,16 @@ class TDMPC2Model(WorldModel):
         t = self._task(task)
         return None if self._action_shares is None else self._action_shares[t]
 
-    def for_task(self, task: int | str) -> WorldModel:
+    def for_task(self, task: int | str, *, plan_mask: bool = True) -> WorldModel:
         """The model of one task: a :class:`~recede.models.WorldModel` over plain latents ``z`` whose every head
         sees ``task``'s embedding, with ``action_mask(z) -> [..., A]`` where the model has a mask (pass it to
-        :class:`~recede.control.MPC` with an :class:`~recede.planners.MPPI`). A one-task model is its own task's
-        model (returned as it is)."""
+        :class:`~recede.control.MPC` with an :class:`~recede.planners.MPPI`) and ``plan_mask`` (``False``: the
+        view offers planners no mask, while its policy stays masked). A one-task model is its own task's model
+        (returned as it is)."""
         index = self.task_index(task)
         if not self.config.multitask:
             return self
-        return TDMPC2TaskModel(self, index)
+        return TDMPC2TaskModel(self, index, plan_mask=plan_mask)
 
     # ------------------------------------------------------------------------------------ protocol
     @property
@@ -382,11 +383,11 @@ class TDMPC2Model(WorldModel):
 class TDMPC2TaskModel(WorldModel):
     """One task of a multi-task :class:`TDMPC2Model` (:meth:`TDMPC2Model.for_task`): the protocol over plain
     latents ``z [..., L]``, every head given the task's embedding, and ``action_mask(z) -> [..., A]`` (1: the task's
-    own dims, 0: its padding, which planners hold at zero) where the model has a mask.
+    own dims, 0: its padding, which planners hold at zero) where the model has a mask and ``plan_mask`` is set.
 
     It owns no parameters: it is a view of ``model`` (training the model changes it)."""
 
-    def __init__(self, model: TDMPC2Model, task: int) -> None:
+    def __init__(self, model: TDMPC2Model, task: int, *, plan_mask: bool = True) -> None:
         super().__init__()
         self.model = model
         self.task = model.task_index(task)
@@ -394,7 +395,7 @@ class TDMPC2TaskModel(WorldModel):
         self.config = model.config
         self.two_hot = model.two_hot
         self.terminated = self._terminated if model.config.episodic else None
-        self.action_mask = self._action_mask if model._action_masks is not None else None
+        self.action_mask = self._action_mask if plan_mask and model._action_masks is not None else None
 
     @property
     def device(self) -> torch.device:

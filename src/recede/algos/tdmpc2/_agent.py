@@ -142,9 +142,12 @@ class TDMPC2(StepBudgetAgent):
         # one planner and one MPC per task: each its own warm start, discount and (through the model's task view)
         # task embedding and action mask
         self.planners = tuple(tdmpc2_planner(c, self.action_dim) for _ in self.tasks)
-        self.mpcs = tuple(MPC(self.model.for_task(i), planner, discount=self.discounts[i], compile=c.compile,
-                              device=self.device, precision=c.precision) for i, planner in enumerate(self.planners))
-        self._masks = [None if not (n > 1 and c.action_mask) else (np.arange(self.action_dim) < a).astype(np.float32)
+        # the whole mask (True) also holds planned and seed actions; "policy" masks the model's policy alone
+        whole = n > 1 and c.action_mask is True
+        self.mpcs = tuple(MPC(self.model.for_task(i, plan_mask=whole), planner, discount=self.discounts[i],
+                              compile=c.compile, device=self.device, precision=c.precision)
+                          for i, planner in enumerate(self.planners))
+        self._masks = [(np.arange(self.action_dim) < a).astype(np.float32) if whole else None
                        for a in self.action_dims]
         self._set_task(0)
         self.optim = torch.optim.Adam([

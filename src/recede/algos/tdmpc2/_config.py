@@ -99,8 +99,10 @@ class TDMPC2Config(RecipeConfig):
         task_dim: width of a multi-task model's task embedding (``None``: the size's, TD-MPC2's 96; 0: no embedding,
             an ablation). One-task runs have none.
         action_mask: in a multi-task run of different action sizes, hold each task's padded action dims at zero in
-            the policy, in MPPI's samples and in random seed actions (TD-MPC2); ``False`` is the ablation that
-            leaves them free (the env ignores them).
+            the policy (its mean, std and noise; its entropy scaled to the task's own dims), in MPPI's samples and
+            in random seed actions (``True``: TD-MPC2's); ``False`` is the ablation that leaves them free (the env
+            ignores them); ``"policy"`` masks the policy alone, so MPPI's Gaussian samples, the executed actions,
+            the seed actions and so the replay's padded dims are free (the ablation of the mask's parts).
         q_scale: the scale of Q in the policy loss: ``"shared"`` (TD-MPC2's: one running 5–95 percentile range
             over every task's samples) or ``"task"`` (one per task, so a sparse-reward task's Q is not divided by
             a dense one's range). One-task runs: the same either way.
@@ -150,7 +152,7 @@ class TDMPC2Config(RecipeConfig):
     checkpoint_every: int = 1
     keep_every: int = 0
     task_dim: int | None = None
-    action_mask: bool = True
+    action_mask: bool | str = True
     q_scale: str = "shared"
     task_sampling: str = "transitions"
 
@@ -183,6 +185,8 @@ class TDMPC2Config(RecipeConfig):
                                  f"got {self.action_repeat!r}")
         if self.task_dim is not None and (not isinstance(self.task_dim, int) or self.task_dim < 0):
             raise ValueError(f"task_dim must be None or an int >= 0, got {self.task_dim!r}")
+        if self.action_mask not in (True, False, "policy"):  # an int is refused by its type already
+            raise ValueError(f"action_mask must be True, False or 'policy', got {self.action_mask!r}")
         if self.q_scale not in ("shared", "task"):
             raise ValueError(f"q_scale must be 'shared' or 'task', got {self.q_scale!r}")
         if self.task_sampling not in ("transitions", "tasks"):
