@@ -1,0 +1,185 @@
+"""Where a TD-MPC2 model of reacher-easy fails (issue 18): does it park the finger where a *training* episode's
+target was instead of at the episode's own?
+
+    python benchmarks/tdmpc2_reacher_targets.py RUN_DIR [RUN_DIR ...] [--episodes 10]
+        # -> results/tdmpc2_reacher_targets_<run>.json, one per run (one-task or multi-task runs alike)
+
+For a finished run (its replay and latest checkpoint) it reports:
+
+- the training targets: every reacher episode of the replay has one target, at the finger's position (the
+  forward kinematics of the observed joint angles, by MuJoCo) plus the observed ``to_target`` vector;
+- the reward head on the replay's own transitions, by the finger's distance to the target after the step (how
+  sharp the model's reward edge is where it was trained);
+- noise-free evaluation episodes on the final evaluation's resets (seeds 1 000 000 + i, as ``TDMPC2.evaluate``):
+  the return, where the finger rests (its mean position over the last ``--rest`` agent steps), how far that is
+  from the episode's target and from the nearest training target, and the model's predicted reward there
+  beside the real one;
+- chance: how far the nearest training target is from a point drawn as reacher draws its targets (angle
+  uniform, radius uniform in [0.05, 0.20]), the distance a resting place would have if it ignored the training
+  targets.
+
+A model that reads ``to_target`` rests at the episode's target; one that has learnt the training targets'
+positions rests near one of those, with its reward head predicting the full reward where the real one is 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _provenance import provenance  # noqa: E402
+
+from recede._io import atomic_write_json
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TASK = "dmc:reacher-easy"
+EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed EVAL_SEED + i
+BINS = (0.0, 0.05, 0.06, 0.07, 0.08, 0.10, 0.12, 0.20, 1.0)  # finger-to-target distance after the step
+
+
+def finger_xy(physics, qpos: np.ndarray) -> np.ndarray:
+    """``qpos [N, 2]`` (the observed joint angles) -> the finger's ``[N, 2]`` position, by MuJoCo's kinematics."""
+    out = np.empty((len(qpos), 2))
+    for i, q in enumerate(qpos):
+        with physics.reset_context():
+            physics.data.qpos[:] = q
+        out[i] = physics.named.data.geom_xpos["finger", :2]
+    return out
+
+
+def replay_episodes(run_dir: Path, task_index: int, multitask: bool) -> list[dict[str, np.ndarray]]:
+    """The run's stored reacher episodes: ``obs [T+1, 6]``, ``action [T, A]``, ``reward [T]``."""
+    eps = []
+    for f in sorted(glob.glob(str(run_dir / "replay" / "episode_*.npz"))):
+        d = np.load(f)
+        if multitask and int(d["info.task"]) != task_index:
+            continue
+        eps.append({k: d[k] for k in ("obs", "action", "reward")})
+    if not eps:
+        raise ValueError(f"{run_dir}: no {TASK} episodes in its replay")
+    return eps
+
+
+def chance_distance(targets: np.ndarray, n: int = 20_000, seed: int = 0) -> float:
+    """Mean distance from a point drawn as reacher draws targets to the nearest of ``targets [K, 2]``."""
+    rng = np.random.default_rng(seed)
+    angle, radius = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.05, 0.20, n)
+    pts = np.stack([radius * np.sin(angle), radius * np.cos(angle)], 1)
+    return float(np.linalg.norm(pts[:, None] - targets[None], axis=2).min(1).mean())
+
+
+def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
+    from recede import TDMPC2
+
+    agent = TDMPC2.load(run_dir)
+    multitask = len(agent.tasks) > 1
+    ti = agent.tasks.index(TASK)
+    task = agent.for_task(TASK)
+    model = agent.mpcs[ti].model  # the task-bound model (one task: the model itself)
+    O, A = agent.obs_dim, agent.action_dim
+    probe = task.make_env()
+    physics = probe.unwrapped._env.physics
+
+    # the training targets, and the reward head on the replay's own transitions
+    eps = replay_episodes(run_dir, ti, multitask)
+    targets, dist, real, pred = [], [], [], []
+    for e in eps:
+        obs = e["obs"]
+        tg = finger_xy(physics, obs[:1, :2]) + obs[:1, 2:4]
+        targets.append(tg[0])
+        x = np.zeros((len(obs) - 1, O), np.float32)
+        x[:, : obs.shape[1]] = obs[:-1]
+        a = np.zeros((len(e["action"]), A), np.float32)
+        a[:, : e["action"].shape[1]] = e["action"]
+        with torch.no_grad():
+            z, at = model.encode(torch.as_tensor(x)), torch.as_tensor(a)
+            pred.append(model.reward(z, at, model.step(z, at)).numpy())
+        dist.append(np.linalg.norm(obs[1:, 2:4], axis=1))
+        real.append(e["reward"])
+    targets = np.array(targets)
+    dist, real, pred = (np.concatenate(v) for v in (dist, real, pred))
+    fit = []
+    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+        k = (dist >= lo) & (dist < hi)
+        if k.any():
+            fit.append(dict(dist=[lo, hi], n=int(k.sum()), reward=float(real[k].mean()),
+                            predicted=float(pred[k].mean())))
+
+    # noise-free evaluation episodes on the final evaluation's resets
+    rows = []
+    for i in range(episodes):
+        env = task.make_env()
+        obs, _ = env.reset(seed=EVAL_SEED + i)
+        task.reset(EVAL_SEED + i)
+        ph = env.unwrapped._env.physics
+        target = ph.named.data.geom_xpos["target", :2].copy()
+        total, fingers, r_real, r_pred = 0.0, [], [], []
+        for _ in range(task.episode_limit):
+            action = task.act(obs)
+            x = torch.zeros(1, O)
+            x[0, : len(obs)] = torch.as_tensor(obs, dtype=torch.float32)
+            a = torch.zeros(1, A)
+            a[0, : len(action)] = torch.as_tensor(action, dtype=torch.float32)
+            with torch.no_grad():
+                z = model.encode(x)
+                r_pred.append(float(model.reward(z, a, model.step(z, a))))
+            obs, r, term, trunc, _ = env.step(action)
+            total += float(r)
+            r_real.append(float(r))
+            fingers.append(ph.named.data.geom_xpos["finger", :2].copy())
+            if term or trunc:
+                break
+        env.close()
+        at_rest = np.mean(fingers[-rest:], 0)
+        rows.append(dict(episode=i, ret=total, target=target.tolist(), rest=at_rest.tolist(),
+                         rest_to_target=float(np.linalg.norm(at_rest - target)),
+                         rest_to_nearest_training_target=float(np.linalg.norm(targets - at_rest, axis=1).min()),
+                         target_to_nearest_training_target=float(np.linalg.norm(targets - target, axis=1).min()),
+                         reward_at_rest=float(np.mean(r_real[-rest:])),
+                         predicted_reward_at_rest=float(np.mean(r_pred[-rest:]))))
+        print(f"{run_dir.name} episode {i}: return {total:6.1f}, rests {rows[-1]['rest_to_target']:.3f} from its "
+              f"target and {rows[-1]['rest_to_nearest_training_target']:.3f} from a training target; reward there "
+              f"{rows[-1]['reward_at_rest']:.2f}, predicted {rows[-1]['predicted_reward_at_rest']:.2f}", flush=True)
+    probe.close()
+    failed = [r for r in rows if r["reward_at_rest"] < 0.5]  # the last ``rest`` steps outside the target
+    summary = dict(
+        mean_return=float(np.mean([r["ret"] for r in rows])),
+        failed=len(failed),
+        failed_rest_to_nearest_training_target=float(np.mean([r["rest_to_nearest_training_target"]
+                                                              for r in failed])) if failed else None,
+        failed_predicted_reward_at_rest=float(np.mean([r["predicted_reward_at_rest"] for r in failed]))
+        if failed else None,
+        chance_distance_to_nearest_training_target=chance_distance(targets),
+    )
+    return dict(run=str(run_dir), tasks=list(agent.tasks), training_episodes=len(eps),
+                training_targets=targets.tolist(), reward_fit=fit, episodes=rows, rest_steps=rest, summary=summary,
+                provenance=provenance())
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("runs", nargs="+", type=Path, help="run directories (finished: replay and checkpoint)")
+    p.add_argument("--episodes", type=int, default=10, help="evaluation episodes (the final evaluation's 10)")
+    p.add_argument("--rest", type=int, default=50, help="the last agent steps of an episode that say where it rests")
+    a = p.parse_args()
+    torch.set_num_threads(1)
+    for run in a.runs:
+        res = diagnose(run, a.episodes, a.rest)
+        out = RESULTS / f"tdmpc2_reacher_targets_{run.name}.json"
+        atomic_write_json(out, res)
+        s = res["summary"]
+        chance = s["chance_distance_to_nearest_training_target"]
+        print(f"{run.name}: mean return {s['mean_return']:.1f}; {s['failed']} of {a.episodes} episodes end outside "
+              f"the target, resting {s['failed_rest_to_nearest_training_target']} from the nearest of "
+              f"{res['training_episodes']} training targets (chance {chance:.3f}), "
+              f"predicted reward there {s['failed_predicted_reward_at_rest']} -> {out}")
+
+
+if __name__ == "__main__":
+    main()

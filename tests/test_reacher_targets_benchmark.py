@@ -1,0 +1,65 @@
+"""benchmarks/tdmpc2_reacher_targets.py: where a reacher model rests against the training episodes' targets."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def _bench():
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "tdmpc2_reacher_targets.py"
+    spec = importlib.util.spec_from_file_location("tdmpc2_reacher_targets", script)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_the_finger_kinematics_plus_to_target_is_the_target():
+    pytest.importorskip("dm_control")
+    from recede.envs import make
+
+    bench = _bench()
+    env = make("dmc:reacher-easy")
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        physics = env.unwrapped._env.physics  # a reset with a seed builds a new one
+        target = physics.named.data.geom_xpos["target", :2].copy()
+        found = bench.finger_xy(physics, obs[None, :2]) + obs[None, 2:4]
+        np.testing.assert_allclose(found[0], target, atol=1e-6)
+    env.close()
+
+
+def test_chance_distance_shrinks_with_more_targets_and_is_zero_on_a_dense_grid():
+    bench = _bench()
+    rng = np.random.default_rng(0)
+    few, many = (np.stack([np.sin(a := rng.uniform(0, 2 * np.pi, n)), np.cos(a)], 1) * rng.uniform(.05, .2, (n, 1))
+                 for n in (5, 200))
+    assert bench.chance_distance(many) < bench.chance_distance(few)
+    g = np.linspace(-0.2, 0.2, 201)
+    grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    assert bench.chance_distance(grid, n=2000) < 0.002
+
+
+def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatch):
+    pytest.importorskip("dm_control")
+    from recede import TDMPC2, tdmpc2_preset
+
+    bench = _bench()
+    monkeypatch.setattr(bench, "RESULTS", tmp_path)
+    run = tmp_path / "mt"
+    config = tdmpc2_preset("dmc:cartpole-balance,dmc:reacher-easy", "debug", steps=240, seed_steps=60,
+                           max_episode_steps=20)
+    TDMPC2(config=config, run_dir=run, tensorboard=False).learn()
+    res = bench.diagnose(run, episodes=2, rest=5)
+    reacher_episodes = sum(int(np.load(f)["info.task"]) == 1 for f in (run / "replay").glob("episode_*.npz"))
+    assert res["training_episodes"] == reacher_episodes == len(res["training_targets"]) > 0
+    assert all(0.05 - 1e-6 <= np.hypot(*t) <= 0.20 + 1e-6 for t in res["training_targets"])
+    assert len(res["episodes"]) == 2 and sum(b["n"] for b in res["reward_fit"]) > 0
+    for e in res["episodes"]:
+        assert np.isfinite(e["predicted_reward_at_rest"]) and e["rest_to_nearest_training_target"] >= 0
+    assert res["summary"]["chance_distance_to_nearest_training_target"] > 0
+    monkeypatch.setattr("sys.argv", ["x", str(run), "--episodes", "1", "--rest", "5"])
+    bench.main()
+    assert json.loads((tmp_path / "tdmpc2_reacher_targets_mt.json").read_text())["tasks"][1] == "dmc:reacher-easy"
