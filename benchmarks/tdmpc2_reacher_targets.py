@@ -25,7 +25,6 @@ positions rests near one of those, with its reward head predicting the full rewa
 from __future__ import annotations
 
 import argparse
-import glob
 import sys
 from pathlib import Path
 
@@ -53,14 +52,15 @@ def finger_xy(physics, qpos: np.ndarray) -> np.ndarray:
     return out
 
 
-def replay_episodes(run_dir: Path, task_index: int, multitask: bool) -> list[dict[str, np.ndarray]]:
-    """The run's stored reacher episodes: ``obs [T+1, 6]``, ``action [T, A]``, ``reward [T]``."""
-    eps = []
-    for f in sorted(glob.glob(str(run_dir / "replay" / "episode_*.npz"))):
-        d = np.load(f)
-        if multitask and int(d["info.task"]) != task_index:
-            continue
-        eps.append({k: d[k] for k in ("obs", "action", "reward")})
+def replay_episodes(run_dir: Path, task_index: int, multitask: bool) -> list:
+    """The run's stored reacher episodes (``recede.data.Episode``: ``obs [T+1, 6]``, ``action [T, A]``,
+    ``reward [T]``), read by the run's own replay buffer."""
+    from recede.data import ReplayBuffer
+
+    replay = run_dir / "replay"
+    if not replay.is_dir():
+        raise ValueError(f"{run_dir}: no replay/ folder (a finished run directory was expected)")
+    eps = [e for e in ReplayBuffer(replay) if not multitask or int(e.info["task"]) == task_index]
     if not eps:
         raise ValueError(f"{run_dir}: no {TASK} episodes in its replay")
     return eps
@@ -90,18 +90,18 @@ def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
     eps = replay_episodes(run_dir, ti, multitask)
     targets, dist, real, pred = [], [], [], []
     for e in eps:
-        obs = e["obs"]
+        obs = e.obs
         tg = finger_xy(physics, obs[:1, :2]) + obs[:1, 2:4]
         targets.append(tg[0])
         x = np.zeros((len(obs) - 1, O), np.float32)
         x[:, : obs.shape[1]] = obs[:-1]
-        a = np.zeros((len(e["action"]), A), np.float32)
-        a[:, : e["action"].shape[1]] = e["action"]
+        a = np.zeros((len(e.action), A), np.float32)
+        a[:, : e.action.shape[1]] = e.action
         with torch.no_grad():
             z, at = model.encode(torch.as_tensor(x)), torch.as_tensor(a)
             pred.append(model.reward(z, at, model.step(z, at)).numpy())
         dist.append(np.linalg.norm(obs[1:, 2:4], axis=1))
-        real.append(e["reward"])
+        real.append(e.reward)
     targets = np.array(targets)
     dist, real, pred = (np.concatenate(v) for v in (dist, real, pred))
     fit = []
