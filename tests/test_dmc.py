@@ -78,3 +78,34 @@ def test_every_listed_task_loads():
         env = envs.make(f"dmc:{name}")
         obs, _ = env.reset(seed=0)
         assert obs.shape == env.observation_space.shape
+
+
+def test_bounded_angles_observe_reachers_shoulder_as_cos_sin():
+    raw, bounded = envs.make("dmc:reacher-easy"), envs.make("dmc:reacher-easy", bounded_angles=True)
+    assert bounded.observation_space.shape == (7,) and raw.observation_space.shape == (6,)
+    o_raw, _ = raw.reset(seed=4)
+    o_b, _ = bounded.reset(seed=4)
+    spin = np.array([1.0, 0.0], np.float32)  # full shoulder torque: the arm turns over and over
+    for _ in range(150):
+        o_raw, *_ = raw.step(spin)
+        o_b, *_ = bounded.step(spin)
+    assert abs(o_raw[0]) > 2 * np.pi  # the raw shoulder angle has left [-pi, pi]
+    np.testing.assert_allclose(o_b[:2], [np.cos(o_raw[0]), np.sin(o_raw[0])], atol=1e-5)
+    np.testing.assert_array_equal(o_b[2:], o_raw[1:])  # the wrist (limited), to_target and velocities unchanged
+    assert bounded.observation_space.contains(o_b)
+
+
+def test_bounded_angles_leave_tasks_without_raw_unlimited_hinges_alone():
+    # cartpole's pole and pendulum's hinge are unlimited but the suite already observes them as cos/sin
+    for name in ("cartpole-balance", "pendulum-swingup", "cup-catch"):
+        o1, _ = envs.make(f"dmc:{name}").reset(seed=0)
+        o2, _ = envs.make(f"dmc:{name}", bounded_angles=True).reset(seed=0)
+        np.testing.assert_array_equal(o1, o2)
+
+
+@pytest.mark.parametrize("kwargs,match", [(dict(bounded_angles=1), "bounded_angles must be True or False"),
+                                          (dict(bounded_angles=True, pixels=32), "bounded_angles is a setting of "
+                                                                                  "state observations")])
+def test_bounded_angles_bad_input_names_the_argument(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        envs.make("dmc:reacher-easy", **kwargs)

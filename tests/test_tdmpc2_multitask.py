@@ -567,3 +567,20 @@ def test_the_multitask_benchmark_run_is_durable_and_resumes_where_it_stopped(tmp
         r["episode_s"] for r in done["rows"][len(first["rows"]):] if r["kind"] != "eval")
     with pytest.raises(SystemExit, match="--run-dir .* other settings .*lr"):
         bench.run(("balance", "reacher"), 0, 120, final_eval=0, **{**kw, "settings": {**kw["settings"], "lr": 3e-4}})
+
+
+def test_bounded_angles_reach_every_dmc_task_env_and_survive_save_and_load(tmp_path):
+    agent = mt_agent(MIXED, bounded_angles=True)
+    assert agent.obs_dims == (4, 7) and agent.obs_dim == 7  # reacher's shoulder as (cos, sin)
+    agent.learn()
+    agent.save(tmp_path / "agent")
+    twin = TDMPC2.load(tmp_path / "agent")
+    env = twin.for_task("dmc:reacher-easy").make_env()
+    assert env.observation_space.shape == (7,)
+    obs, _ = env.reset(seed=0)
+    assert np.hypot(obs[0], obs[1]) == pytest.approx(1.0, abs=1e-5)
+    assert twin.make_env(task="dmc:reacher-easy").observation_space.shape == (7,)
+    with pytest.raises(ValueError, match="bounded_angles is a setting of the dmc:\\* tasks"):
+        TDMPC2Config(env=CLASSIC, bounded_angles=True)
+    with pytest.raises(ValueError, match="bounded_angles must be a bool"):
+        TDMPC2Config(env=MIXED, bounded_angles="yes")

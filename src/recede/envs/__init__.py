@@ -11,7 +11,9 @@ Registered names:
 - ``cartpole-balance`` (= ``recede/CartPoleBalance-v0``): continuous CartPole balance, mbrl-lib's task.
 - ``cartpole-swingup`` (= ``recede/CartPoleSwingUp-v0``): continuous CartPole swing-up from hanging down.
 - ``dmc:DOMAIN-TASK`` (``dmc:cartpole-swingup``, ``dmc:walker-walk``, ...): dm_control suite tasks
-  (needs ``dm_control``), state vectors ``[D]`` float32 at action repeat 2 by default.
+  (needs ``dm_control``), state vectors ``[D]`` float32 at action repeat 2 by default;
+  ``bounded_angles=True`` observes the unlimited hinge angles the suite reports raw (reacher's shoulder,
+  cheetah's ``rooty``) as (cos, sin) pairs, so a joint that has turned many times looks as one that has not.
 - ``pendulum-pixels`` (= ``recede/PendulumPixels-v0``): Gymnasium's Pendulum-v1 (its dynamics and
   reward) observed as ``[3, 32, 32]`` uint8 frames drawn by NumPy from its exact state, action repeat 2
   (100 steps): the pixel task cheap enough for CI.

@@ -7,6 +7,11 @@ and DreamerV3 use) with the rewards summed. dm_env's episode end maps to Gymnasi
 defines it: a last step with discount 0 is ``terminated``, one with discount > 0 (the suite's time
 limit) is ``truncated``. The suite tasks run 1000 control steps, so 500 steps at action repeat 2.
 
+``bounded_angles=True`` observes every unlimited hinge angle that the task reports raw (reacher's shoulder,
+cheetah's ``rooty``) as its (cos, sin) pair in place, so a joint that has turned many times observes the same
+as one that has not (reacher's observation becomes 7 numbers instead of 6); angles the suite already bounds
+(cartpole's, pendulum's, walker's orientations) and the limited joints are left alone.
+
 From pixels, ``make("dmc:cartpole-swingup", pixels=64)``: observations are ``[3, 64, 64]`` uint8 frames
 (channels first) rendered after the last repeated step from the task's camera (:data:`PIXEL_CAMERA`),
 shadows and multisampling off; the default action repeat becomes PlaNet's for the domain
@@ -69,6 +74,42 @@ def flatten_observation(obs: dict[str, Any]) -> np.ndarray:
     return np.concatenate([np.asarray(v, dtype=np.float32).reshape(-1) for v in obs.values()])
 
 
+def raw_angle_slots(env: Any) -> tuple[int, ...]:
+    """Where a loaded suite task's flattened state observation holds an unlimited hinge's raw angle: the slots.
+
+    Found by setting every joint position to a distinct value and looking for the hinges' values in the task's
+    observation, so it holds for any task without a per-domain table. The physics is left dirty: call it
+    before ``reset``.
+    """
+    physics = env.physics
+    model = physics.model
+    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == 3 and not model.jnt_limited[j]]  # mjJNT_HINGE
+    if not hinges:
+        return ()
+    values = np.linspace(-2.9, 2.9, model.nq) + 0.0123  # distinct, and not values a derived observation takes
+    with physics.reset_context():
+        physics.data.qpos[:] = values
+    flat = flatten_observation(env.task.get_observation(physics))
+    slots = []
+    for j in hinges:
+        hit = np.flatnonzero(flat == np.float32(values[model.jnt_qposadr[j]]))
+        if len(hit) == 1:
+            slots.append(int(hit[0]))
+    return tuple(sorted(slots))
+
+
+def bound_angles(flat: np.ndarray, slots: tuple[int, ...]) -> np.ndarray:
+    """``flat [D]`` -> ``[D + len(slots)]``: each slot's angle replaced in place by its cos and sin."""
+    if not slots:
+        return flat
+    parts, start = [], 0
+    for i in slots:
+        parts += [flat[start:i], np.array([np.cos(flat[i]), np.sin(flat[i])], dtype=np.float32)]
+        start = i + 1
+    parts.append(flat[start:])
+    return np.concatenate(parts)
+
+
 class DMCEnv(gym.Env):
     """A dm_control suite task as a Gymnasium env, observed as a state vector or as frames.
 
@@ -81,6 +122,8 @@ class DMCEnv(gym.Env):
         camera_id: the camera of pixel observations and of :meth:`render`; ``None``: :data:`PIXEL_CAMERA`
             (0, but 2 for quadruped).
         seed: the task's initial random state (``reset(seed=...)`` reseeds it).
+        bounded_angles: observe unlimited hinge angles reported raw as (cos, sin) pairs (state observations
+            only; see the module's docstring).
         render_size: ``(height, width)`` of :meth:`render` frames (``render_mode="rgb_array"``), HWC uint8.
         render_mode: ``None`` or ``"rgb_array"``.
 
@@ -91,7 +134,7 @@ class DMCEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, domain: str, task: str, *, pixels: int | None = None, action_repeat: int | None = None,
-                 camera_id: int | None = None, seed: int | None = None,
+                 camera_id: int | None = None, seed: int | None = None, bounded_angles: bool = False,
                  render_size: tuple[int, int] = (240, 320), render_mode: str | None = None) -> None:
         if pixels is not None and (not isinstance(pixels, int) or isinstance(pixels, bool) or pixels < 1):
             raise ValueError(f"pixels must be None or an int >= 1 (the frame size), got {pixels!r}")
@@ -100,6 +143,10 @@ class DMCEnv(gym.Env):
                 PIXEL_ACTION_REPEAT.get(domain, DEFAULT_ACTION_REPEAT)
         if not isinstance(action_repeat, int) or action_repeat < 1:
             raise ValueError(f"action_repeat must be an int >= 1, got {action_repeat!r}")
+        if not isinstance(bounded_angles, bool):
+            raise ValueError(f"bounded_angles must be True or False, got {bounded_angles!r}")
+        if bounded_angles and pixels is not None:
+            raise ValueError("bounded_angles is a setting of state observations; pixels is set, so leave it False")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         select_gl_backend(need_render=pixels is not None)
@@ -116,13 +163,14 @@ class DMCEnv(gym.Env):
         self.camera_id = PIXEL_CAMERA.get(domain, 0) if camera_id is None else int(camera_id)
         self.render_size, self.render_mode = tuple(render_size), render_mode
         self._load(seed)
+        self._angle_slots = raw_angle_slots(self._env) if bounded_angles else ()
         if pixels is not None:
             render_chw(self._env.physics, pixels, self.camera_id)  # fail here, at construction, not mid-run
         spec = self._env.action_spec()
         self._low = np.asarray(spec.minimum, dtype=np.float32)
         self._high = np.asarray(spec.maximum, dtype=np.float32)
         if pixels is None:
-            obs_dim = sum(int(np.prod(s.shape)) for s in self._env.observation_spec().values())
+            obs_dim = sum(int(np.prod(s.shape)) for s in self._env.observation_spec().values()) + len(self._angle_slots)
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
         else:
             self.observation_space = gym.spaces.Box(0, 255, shape=(3, pixels, pixels), dtype=np.uint8)
@@ -138,7 +186,7 @@ class DMCEnv(gym.Env):
 
     def _observe(self, ts: Any) -> np.ndarray:
         if self.pixels is None:
-            return flatten_observation(ts.observation)
+            return bound_angles(flatten_observation(ts.observation), self._angle_slots)
         return render_chw(self._env.physics, self.pixels, self.camera_id)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:

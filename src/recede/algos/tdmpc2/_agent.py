@@ -102,7 +102,7 @@ class TDMPC2(StepBudgetAgent):
             raise ValueError("TDMPC2: a multi-task run builds its envs from their names; pass env names, not an env")
         repeats = c.action_repeat if isinstance(c.action_repeat, (list, tuple)) else [c.action_repeat] * n
         if self.env is None:
-            envs = [_make_env(name, r) for name, r in zip(self.tasks, repeats, strict=True)]
+            envs = [_make_env(name, r, c.bounded_angles) for name, r in zip(self.tasks, repeats, strict=True)]
         else:
             envs = [self.env]
         self.device = torch.device(device)
@@ -254,14 +254,15 @@ class TDMPC2(StepBudgetAgent):
         zero-padded, actions of the largest size); ``for_task(task).make_env()`` gives it in its own sizes."""
         kwargs = {} if render_mode is None else {"render_mode": render_mode}
         if len(self.tasks) == 1:
-            return _make_env(self.config.env, self.config.action_repeat, **kwargs)
+            return _make_env(self.config.env, self.config.action_repeat, self.config.bounded_angles, **kwargs)
         return pad_env(self._task_env(self._task_index(task), **kwargs), obs_dim=self.obs_dim,
                        action_dim=self.action_dim)
 
     def _task_env(self, index: int, **kwargs: Any) -> Any:
         """A fresh env of task ``index`` in its own sizes."""
         r = self.config.action_repeat
-        return _make_env(self.tasks[index], r[index] if isinstance(r, (list, tuple)) else r, **kwargs)
+        return _make_env(self.tasks[index], r[index] if isinstance(r, (list, tuple)) else r, self.config.bounded_angles,
+                         **kwargs)
 
     @torch.no_grad()
     def act(self, obs: Any, *, action_mask: Any = None, explore: bool = False, plan: bool = True,

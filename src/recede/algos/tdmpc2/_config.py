@@ -42,6 +42,9 @@ class TDMPC2Config(RecipeConfig):
             repeats 4 by default (8 on cartpole, 2 on walker), which is the setting of its published curves.
             A multi-task run takes one value for all its (``dmc:*``) tasks or a list, one per task (``None`` entries:
             that env's own).
+        bounded_angles: observe the unlimited hinge angles that a ``dmc:*`` task reports raw (reacher's shoulder) as
+            (cos, sin) pairs (``recede.envs.DMCEnv``'s setting; ``False``: the suite's observation, as TD-MPC2). A
+            multi-task run applies it to its ``dmc:*`` tasks.
         seed_steps: agent steps of random actions before the first update (``None``: max(1000, 5 episodes)).
         max_episode_steps: cut episodes to this many agent steps (``None``: the env's own limit).
         episodic: learn a termination head (``None``: no for ``dmc:*`` tasks, yes otherwise).
@@ -116,6 +119,7 @@ class TDMPC2Config(RecipeConfig):
     size: str = "default"
     steps: int = 100_000
     action_repeat: int | list | None = None
+    bounded_angles: bool = False
     seed_steps: int | None = None
     max_episode_steps: int | None = None
     episodic: bool | None = None
@@ -183,6 +187,8 @@ class TDMPC2Config(RecipeConfig):
             if r is not None and (not isinstance(r, int) or isinstance(r, bool) or r < 1):
                 raise ValueError(f"action_repeat must be None or an int >= 1 (or a list of them, one per task), "
                                  f"got {self.action_repeat!r}")
+        if self.bounded_angles and not any(t.startswith("dmc:") for t in tasks):
+            raise ValueError(f"bounded_angles is a setting of the dmc:* tasks; {self.env!r} has none")
         if self.task_dim is not None and (not isinstance(self.task_dim, int) or self.task_dim < 0):
             raise ValueError(f"task_dim must be None or an int >= 0, got {self.task_dim!r}")
         if self.action_mask not in (True, False, "policy"):  # an int is refused by its type already
@@ -241,13 +247,17 @@ def tdmpc2_planner(config: TDMPC2Config, action_dim: int) -> MPPI:
                 execute=c.execute, seed=c.seed)
 
 
-def _make_env(name: str, action_repeat: int | None, **kwargs: Any) -> Any:
-    """``recede.envs.make(name, **kwargs)``, with ``action_repeat`` passed on when set (``dmc:*`` tasks only)."""
-    if action_repeat is None:
-        return make_env(name, **kwargs)
-    if not name.startswith("dmc:"):
-        raise ValueError(f"action_repeat is a setting of the dmc:* tasks; {name!r} has none (leave it None)")
-    return make_env(name, action_repeat=action_repeat, **kwargs)
+def _make_env(name: str, action_repeat: int | None, bounded_angles: bool = False, **kwargs: Any) -> Any:
+    """``recede.envs.make(name, **kwargs)``, with ``action_repeat`` passed on when set (``dmc:*`` tasks only) and
+    ``bounded_angles`` to the ``dmc:*`` tasks."""
+    dmc = name.startswith("dmc:")
+    if action_repeat is not None:
+        if not dmc:
+            raise ValueError(f"action_repeat is a setting of the dmc:* tasks; {name!r} has none (leave it None)")
+        kwargs["action_repeat"] = action_repeat
+    if bounded_angles and dmc:
+        kwargs["bounded_angles"] = True
+    return make_env(name, **kwargs)
 
 
 def heuristic_discount(episode_length: int, *, denom: float = 5.0, low: float = 0.95, high: float = 0.995) -> float:
