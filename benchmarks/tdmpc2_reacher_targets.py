@@ -18,6 +18,9 @@ For a finished run (its replay and latest checkpoint) it reports:
   uniform, radius uniform in [0.05, 0.20]), the distance a resting place would have if it ignored the training
   targets.
 
+It also counts the training episodes whose shoulder swept more than one full turn (the arm spun round): with the
+suite's raw shoulder angle such an episode shows the encoder angles no other episode had.
+
 A model that reads ``to_target`` rests at the episode's target; one that has learnt the training targets'
 positions rests near one of those, with its reward head predicting the full reward where the real one is 0.
 """
@@ -50,6 +53,17 @@ def finger_xy(physics, qpos: np.ndarray) -> np.ndarray:
             physics.data.qpos[:] = q
         out[i] = physics.named.data.geom_xpos["finger", :2]
     return out
+
+
+def split_observation(obs: np.ndarray, bounded: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Reacher's ``obs [T, 6]`` (or ``[T, 7]`` with ``bounded_angles``: the shoulder as cos, sin) -> the joint
+    angles ``[T, 2]`` (the shoulder unwrapped along the episode, so it counts whole turns) and ``to_target [T, 2]``."""
+    if not bounded:
+        q = obs[:, :2].astype(np.float64)
+        q[:, 0] = np.unwrap(q[:, 0])
+        return q, obs[:, 2:4]
+    shoulder = np.unwrap(np.arctan2(obs[:, 1], obs[:, 0]))
+    return np.stack([shoulder, obs[:, 2]], 1), obs[:, 3:5]
 
 
 def replay_episodes(run_dir: Path, task_index: int, multitask: bool) -> list:
@@ -87,12 +101,15 @@ def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
     physics = probe.unwrapped._env.physics
 
     # the training targets, and the reward head on the replay's own transitions
+    bounded = bool(getattr(agent.config, "bounded_angles", False))
     eps = replay_episodes(run_dir, ti, multitask)
-    targets, dist, real, pred = [], [], [], []
+    targets, dist, real, pred, turns = [], [], [], [], []
     for e in eps:
         obs = e.obs
-        tg = finger_xy(physics, obs[:1, :2]) + obs[:1, 2:4]
+        q, to_target = split_observation(obs, bounded)
+        tg = finger_xy(physics, q[:1]) + to_target[:1]
         targets.append(tg[0])
+        turns.append(float(np.ptp(q[:, 0]) / (2 * np.pi)))
         x = np.zeros((len(obs) - 1, O), np.float32)
         x[:, : obs.shape[1]] = obs[:-1]
         a = np.zeros((len(e.action), A), np.float32)
@@ -100,7 +117,7 @@ def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
         with torch.no_grad():
             z, at = model.encode(torch.as_tensor(x)), torch.as_tensor(a)
             pred.append(model.reward(z, at, model.step(z, at)).numpy())
-        dist.append(np.linalg.norm(obs[1:, 2:4], axis=1))
+        dist.append(np.linalg.norm(to_target[1:], axis=1))
         real.append(e.reward)
     targets = np.array(targets)
     dist, real, pred = (np.concatenate(v) for v in (dist, real, pred))
@@ -156,9 +173,16 @@ def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
         failed_predicted_reward_at_rest=float(np.mean([r["predicted_reward_at_rest"] for r in failed]))
         if failed else None,
         chance_distance_to_nearest_training_target=chance_distance(targets),
+        # the shoulder's sweep over a training episode, in turns: a policy that spins the arm round and round
+        # feeds the encoder shoulder angles (raw, unbounded) that no other episode had
+        training_episodes_over_one_turn=int(sum(t > 1 for t in turns)),
+        training_return_over_one_turn=float(np.mean([e.reward.sum() for e, t in zip(eps, turns, strict=True)
+                                                     if t > 1])) if any(t > 1 for t in turns) else None,
+        training_return_within_one_turn=float(np.mean([e.reward.sum() for e, t in zip(eps, turns, strict=True)
+                                                       if t <= 1])) if any(t <= 1 for t in turns) else None,
     )
-    return dict(run=str(run_dir), tasks=list(agent.tasks), training_episodes=len(eps),
-                training_targets=targets.tolist(), reward_fit=fit, episodes=rows, rest_steps=rest, summary=summary,
+    return dict(run=str(run_dir), tasks=list(agent.tasks), bounded_angles=bounded, training_episodes=len(eps),
+                training_targets=targets.tolist(), training_shoulder_turns=turns, reward_fit=fit, episodes=rows, rest_steps=rest, summary=summary,
                 provenance=provenance())
 
 

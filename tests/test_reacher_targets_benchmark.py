@@ -42,7 +42,24 @@ def test_chance_distance_shrinks_with_more_targets_and_is_zero_on_a_dense_grid()
     assert bench.chance_distance(grid, n=2000) < 0.002
 
 
-def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatch):
+def test_bounded_and_raw_observations_give_the_same_angles_turns_and_target():
+    pytest.importorskip("dm_control")
+    from recede.envs import make
+
+    bench = _bench()
+    raw, bounded = make("dmc:reacher-easy"), make("dmc:reacher-easy", bounded_angles=True)
+    obs = [np.stack([raw.reset(seed=2)[0]]), np.stack([bounded.reset(seed=2)[0]])]
+    for _ in range(120):  # full shoulder torque: the arm turns over and over
+        obs = [np.concatenate([o, e.step(np.array([1.0, 0.3], np.float32))[0][None]])
+               for o, e in zip(obs, (raw, bounded), strict=True)]
+    (q_raw, t_raw), (q_b, t_b) = bench.split_observation(obs[0], False), bench.split_observation(obs[1], True)
+    np.testing.assert_allclose(q_b, q_raw, atol=1e-4)
+    np.testing.assert_array_equal(t_b, t_raw)
+    assert np.ptp(q_raw[:, 0]) > 2 * np.pi  # the unwrapped shoulder counts its turns
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatch, bounded):
     pytest.importorskip("dm_control")
     from recede import TDMPC2, tdmpc2_preset
 
@@ -50,7 +67,7 @@ def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatc
     monkeypatch.setattr(bench, "RESULTS", tmp_path)
     run = tmp_path / "mt"
     config = tdmpc2_preset("dmc:cartpole-balance,dmc:reacher-easy", "debug", steps=240, seed_steps=60,
-                           max_episode_steps=20)
+                           max_episode_steps=20, bounded_angles=bounded)
     TDMPC2(config=config, run_dir=run, tensorboard=False).learn()
     res = bench.diagnose(run, episodes=2, rest=5)
     reacher_episodes = sum(int(np.load(f)["info.task"]) == 1 for f in (run / "replay").glob("episode_*.npz"))
@@ -60,6 +77,8 @@ def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatc
     for e in res["episodes"]:
         assert np.isfinite(e["predicted_reward_at_rest"]) and e["rest_to_nearest_training_target"] >= 0
     assert res["summary"]["chance_distance_to_nearest_training_target"] > 0
+    assert res["bounded_angles"] is bounded and len(res["training_shoulder_turns"]) == reacher_episodes
+    assert res["summary"]["training_episodes_over_one_turn"] <= reacher_episodes
     monkeypatch.setattr("sys.argv", ["x", str(run), "--episodes", "1", "--rest", "5"])
     bench.main()
     assert json.loads((tmp_path / "tdmpc2_reacher_targets_mt.json").read_text())["tasks"][1] == "dmc:reacher-easy"
