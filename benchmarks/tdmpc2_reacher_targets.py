@@ -182,7 +182,8 @@ def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
                                                        if t <= 1])) if any(t <= 1 for t in turns) else None,
     )
     return dict(run=str(run_dir), tasks=list(agent.tasks), bounded_angles=bounded, training_episodes=len(eps),
-                training_targets=targets.tolist(), training_shoulder_turns=turns, reward_fit=fit, episodes=rows, rest_steps=rest, summary=summary,
+                training_targets=targets.tolist(), training_shoulder_turns=turns,
+                reward_fit=fit, episodes=rows, rest_steps=rest, summary=summary,
                 provenance=provenance())
 
 
