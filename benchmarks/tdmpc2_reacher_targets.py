@@ -3,6 +3,8 @@ target was instead of at the episode's own?
 
     python benchmarks/tdmpc2_reacher_targets.py RUN_DIR [RUN_DIR ...] [--episodes 10]
         # -> results/tdmpc2_reacher_targets_<run>.json, one per run (one-task or multi-task runs alike)
+    python benchmarks/tdmpc2_reacher_targets.py --turns RUN_DIR [RUN_DIR ...]
+        # -> results/tdmpc2_reacher_turns.json: the replay's shoulder turns alone (no evaluation; seconds a run)
 
 For a finished run (its replay and latest checkpoint) it reports:
 
@@ -86,6 +88,34 @@ def chance_distance(targets: np.ndarray, n: int = 20_000, seed: int = 0) -> floa
     angle, radius = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.05, 0.20, n)
     pts = np.stack([radius * np.sin(angle), radius * np.cos(angle)], 1)
     return float(np.linalg.norm(pts[:, None] - targets[None], axis=2).min(1).mean())
+
+
+def seed_episodes(run_dir: Path, task_index: int, tasks: int) -> int:
+    """How many of task ``task_index``'s episodes were random seed episodes (the run's metrics, round-robin)."""
+    import csv
+
+    with open(run_dir / "metrics.csv", newline="") as f:
+        return sum(1 for row in csv.DictReader(f)
+                   if row["kind"] == "seed" and int(row["episode"]) % tasks == task_index)
+
+
+def shoulder_turns(run_dir: Path) -> dict:
+    """The replay's reacher episodes: how far the shoulder swept in each (in turns) against its return, for the
+    episodes collected by the planner (after the random seed episodes)."""
+    from recede import TDMPC2
+
+    agent = TDMPC2.load(run_dir)
+    n, ti = len(agent.tasks), agent.tasks.index(TASK)
+    bounded = bool(getattr(agent.config, "bounded_angles", False))
+    eps = replay_episodes(run_dir, ti, n > 1)[seed_episodes(run_dir, ti, n):]
+    turns = [float(np.ptp(split_observation(e.obs, bounded)[0][:, 0]) / (2 * np.pi)) for e in eps]
+    rets = [float(e.reward.sum()) for e in eps]
+    over = [r for r, t in zip(rets, turns, strict=True) if t > 1]
+    within = [r for r, t in zip(rets, turns, strict=True) if t <= 1]
+    return dict(run=run_dir.name, bounded_angles=bounded, planned_episodes=len(eps), over_one_turn=len(over),
+                return_over_one_turn=float(np.mean(over)) if over else None,
+                return_within_one_turn=float(np.mean(within)) if within else None,
+                max_turns=max(turns) if turns else None, turns=turns, returns=rets)
 
 
 def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
@@ -192,8 +222,22 @@ def main() -> None:
     p.add_argument("runs", nargs="+", type=Path, help="run directories (finished: replay and checkpoint)")
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes (the final evaluation's 10)")
     p.add_argument("--rest", type=int, default=50, help="the last agent steps of an episode that say where it rests")
+    p.add_argument("--turns", action="store_true",
+                   help="only the replay's shoulder turns per planned episode -> results/tdmpc2_reacher_turns.json")
     a = p.parse_args()
     torch.set_num_threads(1)
+    if a.turns:
+        rows = [shoulder_turns(run) for run in a.runs]
+        for r in rows:
+            def fmt(v):
+                return "-" if v is None else f"{v:.1f}"
+            print(f"{r['run']}: {r['over_one_turn']} of {r['planned_episodes']} planned episodes swept over one turn "
+                  f"(mean return {fmt(r['return_over_one_turn'])}; the rest {fmt(r['return_within_one_turn'])}), "
+                  f"at most {fmt(r['max_turns'])} turns")
+        out = RESULTS / "tdmpc2_reacher_turns.json"
+        atomic_write_json(out, dict(runs=rows, provenance=provenance()))
+        print(f"-> {out}")
+        return
     for run in a.runs:
         res = diagnose(run, a.episodes, a.rest)
         out = RESULTS / f"tdmpc2_reacher_targets_{run.name}.json"

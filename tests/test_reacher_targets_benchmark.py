@@ -79,6 +79,13 @@ def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatc
     assert res["summary"]["chance_distance_to_nearest_training_target"] > 0
     assert res["bounded_angles"] is bounded and len(res["training_shoulder_turns"]) == reacher_episodes
     assert res["summary"]["training_episodes_over_one_turn"] <= reacher_episodes
+    turns = bench.shoulder_turns(run)
+    seeds = bench.seed_episodes(run, 1, 2)
+    assert 0 < seeds < reacher_episodes and turns["planned_episodes"] == reacher_episodes - seeds
+    assert len(turns["turns"]) == len(turns["returns"]) == turns["planned_episodes"] >= turns["over_one_turn"]
     monkeypatch.setattr("sys.argv", ["x", str(run), "--episodes", "1", "--rest", "5"])
     bench.main()
     assert json.loads((tmp_path / "tdmpc2_reacher_targets_mt.json").read_text())["tasks"][1] == "dmc:reacher-easy"
+    monkeypatch.setattr("sys.argv", ["x", "--turns", str(run)])
+    bench.main()
+    assert json.loads((tmp_path / "tdmpc2_reacher_turns.json").read_text())["runs"][0]["run"] == "mt"
