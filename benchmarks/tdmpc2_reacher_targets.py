@@ -112,10 +112,45 @@ def shoulder_turns(run_dir: Path) -> dict:
     rets = [float(e.reward.sum()) for e in eps]
     over = [r for r, t in zip(rets, turns, strict=True) if t > 1]
     within = [r for r, t in zip(rets, turns, strict=True) if t <= 1]
-    return dict(run=run_dir.name, bounded_angles=bounded, planned_episodes=len(eps), over_one_turn=len(over),
+    probe = moved_target_probe(agent, replay_episodes(run_dir, ti, n > 1), bounded)
+    return dict(run=run_dir.name, bounded_angles=bounded, moved_target_probe=probe,
+                planned_episodes=len(eps), over_one_turn=len(over),
                 return_over_one_turn=float(np.mean(over)) if over else None,
                 return_within_one_turn=float(np.mean(within)) if within else None,
                 max_turns=max(turns) if turns else None, turns=turns, returns=rets)
+
+
+def moved_target_probe(agent, eps: list, bounded: bool, n: int = 6000, seed: int = 0) -> dict:
+    """Does the reward head read ``to_target``? Replay states with the target moved: ``n`` states drawn from the
+    replay; half get a target on the finger (within ~0.012), half one drawn as reacher draws them; the predicted
+    reward (of 4) on those whose own target was far (> 0.1) and the new one near (< 0.03), and the reverse. A head
+    that reads ``to_target`` predicts near 4 on the first and 0 on the second; one that has learnt where the
+    rewarding joint angles were predicts little on the first."""
+    ti = agent.tasks.index(TASK)
+    model = agent.mpcs[ti].model
+    physics = agent.for_task(TASK).make_env().unwrapped._env.physics
+    obs = np.concatenate([e.obs for e in eps])
+    rng = np.random.default_rng(seed)
+    o = obs[rng.integers(0, len(obs), n)].astype(np.float32)
+    q, to_target = split_observation(o, bounded)
+    to_target = to_target.copy()  # a view of ``o``, which is rewritten below
+    finger = finger_xy(physics, q)
+    angle, radius = rng.uniform(0, 2 * np.pi, n), rng.uniform(0.05, 0.20, n)
+    target = np.stack([radius * np.sin(angle), radius * np.cos(angle)], 1)
+    target[: n // 2] = finger[: n // 2] + rng.normal(0, 0.012, (n // 2, 2))
+    new = target - finger
+    o[:, slice(3, 5) if bounded else slice(2, 4)] = new
+    x = np.zeros((n, agent.obs_dim), np.float32)
+    x[:, : o.shape[1]] = o
+    with torch.no_grad():
+        z, a = model.encode(torch.as_tensor(x)), torch.zeros(n, agent.action_dim)
+        pred = model.reward(z, a, model.step(z, a)).numpy().reshape(-1)
+    was, now = np.linalg.norm(to_target, axis=1), np.linalg.norm(new, axis=1)
+    moved_on, moved_off = (was > 0.1) & (now < 0.03), (was < 0.03) & (now > 0.1)
+    return dict(states=n, moved_onto_finger=int(moved_on.sum()),
+                predicted_moved_onto_finger=float(pred[moved_on].mean()) if moved_on.any() else None,
+                moved_away=int(moved_off.sum()),
+                predicted_moved_away=float(pred[moved_off].mean()) if moved_off.any() else None)
 
 
 def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
@@ -233,7 +268,9 @@ def main() -> None:
                 return "-" if v is None else f"{v:.1f}"
             print(f"{r['run']}: {r['over_one_turn']} of {r['planned_episodes']} planned episodes swept over one turn "
                   f"(mean return {fmt(r['return_over_one_turn'])}; the rest {fmt(r['return_within_one_turn'])}), "
-                  f"at most {fmt(r['max_turns'])} turns")
+                  f"at most {fmt(r['max_turns'])} turns; target moved onto the finger: predicted "
+                  f"{fmt(r['moved_target_probe']['predicted_moved_onto_finger'])}, away: "
+                  f"{fmt(r['moved_target_probe']['predicted_moved_away'])}")
         out = RESULTS / "tdmpc2_reacher_turns.json"
         atomic_write_json(out, dict(runs=rows, provenance=provenance()))
         print(f"-> {out}")

@@ -83,6 +83,8 @@ def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatc
     seeds = bench.seed_episodes(run, 1, 2)
     assert 0 < seeds < reacher_episodes and turns["planned_episodes"] == reacher_episodes - seeds
     assert len(turns["turns"]) == len(turns["returns"]) == turns["planned_episodes"] >= turns["over_one_turn"]
+    probe = turns["moved_target_probe"]
+    assert probe["moved_onto_finger"] > 0 and np.isfinite(probe["predicted_moved_onto_finger"])
     monkeypatch.setattr("sys.argv", ["x", str(run), "--episodes", "1", "--rest", "5"])
     bench.main()
     assert json.loads((tmp_path / "tdmpc2_reacher_targets_mt.json").read_text())["tasks"][1] == "dmc:reacher-easy"
