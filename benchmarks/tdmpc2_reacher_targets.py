@@ -120,6 +120,18 @@ def shoulder_turns(run_dir: Path) -> dict:
                 max_turns=max(turns) if turns else None, turns=turns, returns=rets)
 
 
+def predicted_reward(model, obs: np.ndarray, action: np.ndarray, obs_dim: int, action_dim: int) -> np.ndarray:
+    """The model's reward for ``obs [N, O_task]`` and ``action [N, A_task]``, both zero-padded to the model's
+    sizes (as a multi-task model sees a task): ``[N]``."""
+    x = np.zeros((len(obs), obs_dim), np.float32)
+    x[:, : obs.shape[1]] = obs
+    a = np.zeros((len(action), action_dim), np.float32)
+    a[:, : action.shape[1]] = action
+    with torch.no_grad():
+        z, at = model.encode(torch.as_tensor(x)), torch.as_tensor(a)
+        return model.reward(z, at, model.step(z, at)).numpy().reshape(-1)
+
+
 def moved_target_probe(agent, eps: list, bounded: bool, n: int = 6000, seed: int = 0) -> dict:
     """Does the reward head read ``to_target``? Replay states with the target moved: ``n`` states drawn from the
     replay; half get a target on the finger (within ~0.012), half one drawn as reacher draws them; the predicted
@@ -140,11 +152,7 @@ def moved_target_probe(agent, eps: list, bounded: bool, n: int = 6000, seed: int
     target[: n // 2] = finger[: n // 2] + rng.normal(0, 0.012, (n // 2, 2))
     new = target - finger
     o[:, slice(3, 5) if bounded else slice(2, 4)] = new
-    x = np.zeros((n, agent.obs_dim), np.float32)
-    x[:, : o.shape[1]] = o
-    with torch.no_grad():
-        z, a = model.encode(torch.as_tensor(x)), torch.zeros(n, agent.action_dim)
-        pred = model.reward(z, a, model.step(z, a)).numpy().reshape(-1)
+    pred = predicted_reward(model, o, np.zeros((n, 1), np.float32), agent.obs_dim, agent.action_dim)
     was, now = np.linalg.norm(to_target, axis=1), np.linalg.norm(new, axis=1)
     moved_on, moved_off = (was > 0.1) & (now < 0.03), (was < 0.03) & (now > 0.1)
     return dict(states=n, moved_onto_finger=int(moved_on.sum()),
@@ -175,13 +183,7 @@ def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
         tg = finger_xy(physics, q[:1]) + to_target[:1]
         targets.append(tg[0])
         turns.append(float(np.ptp(q[:, 0]) / (2 * np.pi)))
-        x = np.zeros((len(obs) - 1, O), np.float32)
-        x[:, : obs.shape[1]] = obs[:-1]
-        a = np.zeros((len(e.action), A), np.float32)
-        a[:, : e.action.shape[1]] = e.action
-        with torch.no_grad():
-            z, at = model.encode(torch.as_tensor(x)), torch.as_tensor(a)
-            pred.append(model.reward(z, at, model.step(z, at)).numpy())
+        pred.append(predicted_reward(model, obs[:-1], e.action, O, A))
         dist.append(np.linalg.norm(to_target[1:], axis=1))
         real.append(e.reward)
     targets = np.array(targets)
@@ -204,13 +206,7 @@ def diagnose(run_dir: Path, episodes: int, rest: int) -> dict:
         total, fingers, r_real, r_pred = 0.0, [], [], []
         for _ in range(task.episode_limit):
             action = task.act(obs)
-            x = torch.zeros(1, O)
-            x[0, : len(obs)] = torch.as_tensor(obs, dtype=torch.float32)
-            a = torch.zeros(1, A)
-            a[0, : len(action)] = torch.as_tensor(action, dtype=torch.float32)
-            with torch.no_grad():
-                z = model.encode(x)
-                r_pred.append(float(model.reward(z, a, model.step(z, a))))
+            r_pred.append(float(predicted_reward(model, np.asarray(obs)[None], np.asarray(action)[None], O, A)[0]))
             obs, r, term, trunc, _ = env.step(action)
             total += float(r)
             r_real.append(float(r))

@@ -81,9 +81,12 @@ def raw_angle_slots(env: Any) -> tuple[int, ...]:
     observation, so it holds for any task without a per-domain table. The physics is left dirty: call it
     before ``reset``.
     """
+    import mujoco
+
     physics = env.physics
     model = physics.model
-    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == 3 and not model.jnt_limited[j]]  # mjJNT_HINGE
+    hinge = mujoco.mjtJoint.mjJNT_HINGE
+    hinges = [j for j in range(model.njnt) if model.jnt_type[j] == hinge and not model.jnt_limited[j]]
     if not hinges:
         return ()
     values = np.linspace(-2.9, 2.9, model.nq) + 0.0123  # distinct, and not values a derived observation takes
