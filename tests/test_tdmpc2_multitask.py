@@ -584,3 +584,51 @@ def test_bounded_angles_reach_every_dmc_task_env_and_survive_save_and_load(tmp_p
         TDMPC2Config(env=CLASSIC, bounded_angles=True)
     with pytest.raises(ValueError, match="bounded_angles must be a bool"):
         TDMPC2Config(env=MIXED, bounded_angles="yes")
+
+
+def test_per_task_input_gives_each_task_its_own_first_encoder_layer_and_rows_their_own_tasks():
+    m = mt_model(per_task_input=True)
+    shared = mt_model()
+    first = m._encoder[0]
+    assert tuple(first.weight.shape) == (2, shared._encoder[0].out_features, shared._encoder[0].in_features)
+    # the other parameters are drawn as without the option (the per-task layer is made last)
+    assert torch.equal(m._encoder[1].weight, shared._encoder[1].weight)
+    assert torch.equal(m._dynamics[0].weight, shared._dynamics[0].weight)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        first.weight.copy_(0.3 * torch.randn(first.weight.shape, generator=g))
+    obs = torch.randn(3, 4, 5, generator=g)
+    task = torch.tensor([0, 1, 1, 0])
+    z = m.encode(obs, task)  # [3, 4, L]: a batch of rows of mixed tasks, as a training batch
+    assert z.shape == (3, 4, m.config.latent_dim)
+    for t in (0, 1):  # each row is its own task's encoding, as with an int task
+        rows = task == t
+        torch.testing.assert_close(z[:, rows], m.encode(obs[:, rows], t))
+    # and the test can fail: task 1's layer changes task 1's rows only
+    with torch.no_grad():
+        first.weight[1] += torch.randn(first.weight[1].shape, generator=g)  # (a constant shift: LayerNorm's)
+    z2 = m.encode(obs, task)
+    assert torch.equal(z2[:, task == 0], z[:, task == 0]) and not torch.allclose(z2[:, task == 1], z[:, task == 1])
+    # the encoder's parameters (the encoder's own learning rate) hold it
+    assert any(p is first.weight for p in m.encoder_parameters())
+    with pytest.raises(ValueError, match="per_task_input must be a bool"):
+        mt_model(per_task_input=1)
+    one = TDMPC2Model(TDMPC2ModelConfig(obs_dim=5, action_dim=3, per_task_input=True, **TDMPC2_SIZES["debug"]))
+    assert isinstance(one._encoder[0], torch.nn.Linear)  # a one-task model: the same either way
+
+
+def test_per_task_input_trains_saves_and_loads_and_a_one_task_run_refuses_it(tmp_path):
+    agent = mt_agent(MIXED, per_task_input=True)
+    assert agent.model.config.per_task_input
+    before = agent.model._encoder[0].weight.detach().clone()
+    agent.learn()
+    assert not torch.equal(agent.model._encoder[0].weight, before)
+    agent.save(tmp_path / "agent")
+    twin = TDMPC2.load(tmp_path / "agent")
+    assert twin.model.config.per_task_input
+    torch.testing.assert_close(twin.model._encoder[0].weight, agent.model._encoder[0].weight)
+    assert twin.evaluate(1, seed=3, task="dmc:reacher-easy") == agent.evaluate(1, seed=3, task="dmc:reacher-easy")
+    with pytest.raises(ValueError, match="per_task_input is a setting of multi-task runs"):
+        TDMPC2Config(env="cartpole-balance", per_task_input=True)
+    with pytest.raises(ValueError, match="per_task_input must be a bool"):
+        TDMPC2Config(env=MIXED, per_task_input="yes")

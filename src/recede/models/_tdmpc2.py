@@ -18,7 +18,8 @@ index, a name or a LongTensor broadcastable to the leading dims), and
 - a learned task embedding ``nn.Embedding(tasks, task_dim, max_norm=1)`` is concatenated to the encoder's input
   and to ``z`` at the dynamics, reward, policy, Q and termination heads (``task_dim=0``: none);
 - with ``action_dims`` (each task's true action count), the policy's mean, log-std and noise are multiplied by the
-  task's action mask, so its padded dims are exactly 0, and they count nothing in its log-probability.
+  task's action mask, so its padded dims are exactly 0, and they count nothing in its log-probability;
+- with ``per_task_input``, the encoder's first layer is one per task (not TD-MPC2's; an option).
 
 :meth:`TDMPC2Model.for_task` binds a task and returns an ordinary :class:`~recede.models.WorldModel` (states are
 plain ``z``) with the optional ``action_mask`` capability, which the planners keep padded dims at zero with. A
@@ -43,7 +44,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from recede.models._protocol import WorldModel
-from recede.models._tdmpc2_layers import QEnsemble, SimNorm, TwoHot, init_weights, mlp
+from recede.models._tdmpc2_layers import QEnsemble, SimNorm, TaskNormedLinear, TwoHot, init_weights, mlp
 
 __all__ = ["TDMPC2Model", "TDMPC2ModelConfig", "TDMPC2TaskModel", "TDMPC2_SIZES"]
 
@@ -74,6 +75,10 @@ class TDMPC2ModelConfig:
             ``()``: no mask (every task uses all ``A`` dims).
         task_dim: width of the learned task embedding of a multi-task model (TD-MPC2: 96; 0: none). A one-task
             model has none, whatever this says.
+        per_task_input: a multi-task model's encoder has one first layer per task (its own weights over the padded
+            observation, the rest of the encoder shared), so one task's observation columns do not share weights
+            with another embodiment's different quantities that zero-padding put in the same columns. ``False``
+            (TD-MPC2's): one shared first layer. A one-task model: the same either way.
     """
 
     obs_dim: int
@@ -95,6 +100,7 @@ class TDMPC2ModelConfig:
     tasks: tuple[str, ...] = ()
     action_dims: tuple[int, ...] = ()
     task_dim: int = 96
+    per_task_input: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", tuple(self.tasks))
@@ -111,6 +117,8 @@ class TDMPC2ModelConfig:
                                  f"got {self.action_dims!r}")
         if not isinstance(self.task_dim, int) or isinstance(self.task_dim, bool) or self.task_dim < 0:
             raise ValueError(f"TDMPC2ModelConfig.task_dim must be an int >= 0, got {self.task_dim!r}")
+        if not isinstance(self.per_task_input, bool):
+            raise ValueError(f"TDMPC2ModelConfig.per_task_input must be a bool, got {self.per_task_input!r}")
         for name in ("obs_dim", "action_dim", "latent_dim", "enc_dim", "enc_layers", "mlp_dim", "num_q"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
@@ -179,6 +187,8 @@ class TDMPC2Model(WorldModel):
             self._task_emb = nn.Embedding(len(c.tasks), D, max_norm=1) if D else None
             if self._task_emb is not None:
                 nn.init.uniform_(self._task_emb.weight, -0.02, 0.02)  # TD-MPC2's initialisation
+            if c.multitask and c.per_task_input:  # the first layer, one per task (after the rest, as the embedding)
+                self._encoder[0] = TaskNormedLinear(len(c.tasks), c.obs_dim + D, c.enc_dim)
         self._action_masks: torch.Tensor | None
         if c.multitask and c.action_dims:
             masks = (torch.arange(A)[None, :] < torch.tensor(c.action_dims)[:, None]).float()  # [tasks, A]
@@ -265,7 +275,15 @@ class TDMPC2Model(WorldModel):
         if obs.shape[-1] != self.config.obs_dim:
             raise ValueError(f"TDMPC2Model.encode: obs must end in O={self.config.obs_dim}, got {tuple(obs.shape)}")
         obs = obs.to(self.device, torch.float32)
-        return self._encoder(self._cat(obs, self._task(task)))
+        t = self._task(task)
+        x = self._cat(obs, t)
+        first = self._encoder[0]
+        if not isinstance(first, TaskNormedLinear):
+            return self._encoder(x)
+        x = first(x, t)
+        for layer in self._encoder[1:]:
+            x = layer(x)
+        return x
 
     def step(self, state: torch.Tensor, action: torch.Tensor,
              task: int | str | torch.Tensor | None = None) -> torch.Tensor:

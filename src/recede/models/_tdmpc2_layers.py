@@ -113,6 +113,39 @@ class NormedLinear(nn.Linear):
         return self.act(self.ln(x))
 
 
+class TaskNormedLinear(nn.Module):
+    """One :class:`NormedLinear`'s linear map per task, the LayerNorm and activation shared.
+
+    ``forward(x [..., in], task)``: ``task`` an int (every row that task's weights) or a LongTensor
+    broadcastable to ``x``'s leading dims (each row its own task's) -> ``[..., out]``. Parameters ``weight
+    [T, out, in]`` and ``bias [T, out]``, initialised as :func:`init_weights` does a linear layer.
+    """
+
+    def __init__(self, tasks: int, in_features: int, out_features: int, *, act: nn.Module | None = None) -> None:
+        super().__init__()
+        if tasks < 1:
+            raise ValueError(f"TaskNormedLinear needs at least one task, got {tasks}")
+        self.weight = nn.Parameter(torch.empty(tasks, out_features, in_features))
+        self.bias = nn.Parameter(torch.zeros(tasks, out_features))
+        nn.init.trunc_normal_(self.weight, std=0.02)
+        self.ln = nn.LayerNorm(out_features)
+        self.act = Mish() if act is None else act
+
+    def forward(self, x: torch.Tensor, task: int | torch.Tensor) -> torch.Tensor:
+        if isinstance(task, int):
+            y = F.linear(x, self.weight[task], self.bias[task])
+        else:  # every task's map (T is small), then each row's own
+            T, out, _ = self.weight.shape
+            every = (x @ self.weight.reshape(T * out, -1).T + self.bias.reshape(-1)).unflatten(-1, (T, out))
+            idx = task.expand(x.shape[:-1])[..., None, None].expand(*x.shape[:-1], 1, out)
+            y = torch.take_along_dim(every, idx, dim=-2).squeeze(-2)
+        return self.act(self.ln(y))
+
+    def extra_repr(self) -> str:
+        T, out, inp = self.weight.shape
+        return f"tasks={T}, in_features={inp}, out_features={out}"
+
+
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, *, act: nn.Module | None = None,
         dropout: float = 0.0) -> nn.Sequential:
     """``in_dim -> hidden... -> out_dim``: NormedLinear hidden layers (dropout on the first only); the last

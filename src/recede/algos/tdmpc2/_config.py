@@ -101,6 +101,10 @@ class TDMPC2Config(RecipeConfig):
         checkpoint_every: write ``checkpoints/latest`` every this many episodes (1: after each).
         task_dim: width of a multi-task model's task embedding (``None``: the size's, TD-MPC2's 96; 0: no embedding,
             an ablation). One-task runs have none.
+        per_task_input: give a multi-task run's encoder one first layer per task (the rest shared), so that the
+            observation columns zero-padding shares between embodiments (reacher's offset to its target where
+            balance has its pole's angle) do not share weights (``False``: TD-MPC2's one shared layer). Refused in a
+            one-task run.
         action_mask: in a multi-task run of different action sizes, hold each task's padded action dims at zero in
             the policy (its mean, std and noise; its entropy scaled to the task's own dims), in MPPI's samples and
             in random seed actions (``True``: TD-MPC2's); ``False`` is the ablation that leaves them free (the env
@@ -156,6 +160,7 @@ class TDMPC2Config(RecipeConfig):
     checkpoint_every: int = 1
     keep_every: int = 0
     task_dim: int | None = None
+    per_task_input: bool = False
     action_mask: bool | str = True
     q_scale: str = "shared"
     task_sampling: str = "transitions"
@@ -191,6 +196,11 @@ class TDMPC2Config(RecipeConfig):
             raise ValueError(f"bounded_angles is a setting of the dmc:* tasks; {self.env!r} has none")
         if self.task_dim is not None and (not isinstance(self.task_dim, int) or self.task_dim < 0):
             raise ValueError(f"task_dim must be None or an int >= 0, got {self.task_dim!r}")
+        if not isinstance(self.per_task_input, bool):
+            raise ValueError(f"per_task_input must be a bool, got {self.per_task_input!r}")
+        if self.per_task_input and len(tasks) < 2:
+            raise ValueError(f"per_task_input is a setting of multi-task runs (a comma-separated env); {self.env!r} "
+                             "is one task")
         if self.action_mask not in (True, False, "policy"):  # an int is refused by its type already
             raise ValueError(f"action_mask must be True, False or 'policy', got {self.action_mask!r}")
         if self.q_scale not in ("shared", "task"):
