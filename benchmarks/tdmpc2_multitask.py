@@ -6,6 +6,7 @@ environment steps per task, beside the one-task runs at the same per-task budget
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation no-embedding  # no task embedding (task_dim=0)
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation policy-mask   # the mask in the policy alone
     python benchmarks/tdmpc2_multitask.py --seed 0 --tasks balance,reacher,pendulum   # a third embodiment
+    python benchmarks/tdmpc2_multitask.py --seed 1 --set per_task_input=true  # one first encoder layer per task
     python benchmarks/tdmpc2_multitask.py --report                 # merge -> results/tdmpc2_multitask.{json,md,png}
     python benchmarks/tdmpc2_multitask.py --seed 0 --run-dir runs/mt_s0   # durable: the same command resumes it
 
