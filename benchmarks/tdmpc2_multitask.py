@@ -72,6 +72,7 @@ ABLATIONS = {"none": {}, "no-mask": dict(action_mask=False), "no-embedding": dic
              "policy-mask": dict(action_mask="policy")}
 EVAL_SEED = 1_000_000  # TDMPC2.evaluate's default: episode i starts from seed EVAL_SEED + i
 STEPS_PER_TASK = 20_000
+TARGET_SEEDS = 3  # the targets hold over this many seeds (issue 18)
 # results marked ``"std_floor_clock": "all tasks"`` were made before commit b4e0545, when the std-floor schedule
 # counted the env steps of all tasks (so it fell twice as fast in a two-task run); their rows are kept, labelled
 OLD_FLOOR = "std floor on all tasks' steps (before b4e0545)"
@@ -236,7 +237,12 @@ def report() -> None:
         return "–" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
 
     def met(t: dict) -> str:
-        return "–" if t["target"] is None else ("met" if t["mean_return"] >= t["target"] else "missed")
+        if t["target"] is None:
+            return "–"
+        if t["mean_return"] < t["target"]:
+            return "missed"
+        n = len(t["seeds"])  # the issue's targets are over TARGET_SEEDS seeds
+        return "met" if n >= TARGET_SEEDS else f"above, {n} of {TARGET_SEEDS} seeds"
 
     def cost_seeds(t: dict) -> str:
         return f" (seeds {', '.join(map(str, t['cost_seeds']))})" if t["cost"] is not None else ""
