@@ -4,7 +4,8 @@ target was instead of at the episode's own?
     python benchmarks/tdmpc2_reacher_targets.py RUN_DIR [RUN_DIR ...] [--episodes 10]
         # -> results/tdmpc2_reacher_targets_<run>.json, one per run (one-task or multi-task runs alike)
     python benchmarks/tdmpc2_reacher_targets.py --turns RUN_DIR [RUN_DIR ...]
-        # -> results/tdmpc2_reacher_turns.json: the replay's shoulder turns alone (no evaluation; seconds a run)
+        # -> results/tdmpc2_reacher_turns.json: the replay's shoulder turns alone (no evaluation; seconds a run);
+        #    the given runs' rows replace theirs there, the other runs' rows are kept (run dirs need not outlive them)
 
 For a finished run (its replay and latest checkpoint) it reports:
 
@@ -30,6 +31,7 @@ positions rests near one of those, with its reward head predicting the full rewa
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -254,7 +256,8 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=10, help="evaluation episodes (the final evaluation's 10)")
     p.add_argument("--rest", type=int, default=50, help="the last agent steps of an episode that say where it rests")
     p.add_argument("--turns", action="store_true",
-                   help="only the replay's shoulder turns per planned episode -> results/tdmpc2_reacher_turns.json")
+                   help="only the replay's shoulder turns per planned episode -> results/tdmpc2_reacher_turns.json "
+                        "(replacing the given runs' rows, keeping the others)")
     a = p.parse_args()
     torch.set_num_threads(1)
     if a.turns:
@@ -268,7 +271,12 @@ def main() -> None:
                   f"{fmt(r['moved_target_probe']['predicted_moved_onto_finger'])}, away: "
                   f"{fmt(r['moved_target_probe']['predicted_moved_away'])}")
         out = RESULTS / "tdmpc2_reacher_turns.json"
-        atomic_write_json(out, dict(runs=rows, provenance=provenance()))
+        prov = provenance()
+        for r in rows:
+            r["provenance"] = prov
+        given = {r["run"] for r in rows}
+        kept = [r for r in json.loads(out.read_text())["runs"] if r["run"] not in given] if out.exists() else []
+        atomic_write_json(out, dict(runs=kept + rows, provenance=prov))
         print(f"-> {out}")
         return
     for run in a.runs:
