@@ -2,11 +2,11 @@
 environment steps per task, beside the one-task runs at the same per-task budget (benchmarks/tdmpc2.py).
 
     python benchmarks/tdmpc2_multitask.py --seed 0                          # balance + reacher, the full model
+    python benchmarks/tdmpc2_multitask.py --seed 0 --set per_task_input=false  # TD-MPC2's shared first encoder layer
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation no-mask       # padded action dims left free
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation no-embedding  # no task embedding (task_dim=0)
     python benchmarks/tdmpc2_multitask.py --seed 0 --ablation policy-mask   # the mask in the policy alone
     python benchmarks/tdmpc2_multitask.py --seed 0 --tasks balance,reacher,pendulum   # a third embodiment
-    python benchmarks/tdmpc2_multitask.py --seed 1 --set per_task_input=true  # one first encoder layer per task
     python benchmarks/tdmpc2_multitask.py --report                 # merge -> results/tdmpc2_multitask.{json,md,png}
     python benchmarks/tdmpc2_multitask.py --seed 0 --run-dir runs/mt_s0   # durable: the same command resumes it
 
@@ -25,8 +25,11 @@ agent steps (balance 2/3, reacher 1/3): each task gets as many sampled sequences
 ``--set NAME=VALUE`` changes any other setting (kept in the result and its name).
 
 Each task's figure is the mean of ``--final-eval`` (10) noise-free episodes at the end, as in benchmarks/tdmpc2.py.
-Ablations on the same seeds: ``no-mask`` (``action_mask=False``: the policy, MPPI and the seed actions leave a
-smaller embodiment's padded dims free, the env ignores them), ``no-embedding`` (``task_dim=0``: tasks told apart
+The full model is recede's default, whose encoder has one first layer per task (``per_task_input``); with
+``--set per_task_input=false`` it has TD-MPC2's one shared layer (the report's "shared" rows; the runs made before
+the option existed had it, the ablations below among them). Ablations on the same seeds: ``no-mask``
+(``action_mask=False``: the policy, MPPI and the seed actions leave a smaller embodiment's padded dims free, the env
+ignores them), ``no-embedding`` (``task_dim=0``: tasks told apart
 only by their observations) and ``policy-mask`` (``action_mask="policy"``, the mask's parts apart: the policy's mean,
 std, noise and entropy masked as in the full model, MPPI's samples, the executed and the seed actions free, so the
 replay's padded dims vary as without the mask). ``--report`` puts every variant beside the one-task figures of
@@ -163,8 +166,18 @@ def result_path(tasks: tuple[str, ...] | list[str], ablation: str, seed: int, se
     return RESULTS / f"tdmpc2_multitask_{'+'.join(tasks)}_{ablation}{other}{size}_s{seed}.json"
 
 
+def per_task_input(res: dict) -> bool:
+    """Whether a result's model had one first encoder layer per task: ``None`` (the default) or ``True`` in its
+    config; a result made before the option existed has none there and had the shared layer."""
+    return res["config"].get("per_task_input", False) is not False
+
+
 def result_file(res: dict) -> Path:
-    extra = {k: v for k, v in res["settings"].items() if SETTINGS.get(k) != v}
+    """The result's path: its settings other than the benchmark's in the name, a per-task first layer as
+    ``per_task_inputTrue`` whether given or the default (so that the shared-layer results keep their names)."""
+    extra = {k: v for k, v in res["settings"].items() if SETTINGS.get(k) != v and k != "per_task_input"}
+    if per_task_input(res):
+        extra["per_task_input"] = True
     return result_path(res["tasks"], res["ablation"], res["seed"], extra, res["preset"])
 
 
@@ -205,16 +218,18 @@ def report() -> None:
     single = _single_task_figures()
     groups: dict[tuple, list[dict]] = {}
     for r in runs:
-        other = ", ".join(f"{k}={v}" for k, v in r["settings"].items() if SETTINGS.get(k) != v) or "–"
+        other = ", ".join(f"{k}={v}" for k, v in r["settings"].items()
+                          if SETTINGS.get(k) != v and k != "per_task_input") or "–"
         if r.get("std_floor_clock", "per task") != "per task":  # results made before commit b4e0545
             other = OLD_FLOOR if other == "–" else f"{other}, {OLD_FLOOR}"
-        groups.setdefault(("+".join(r["tasks"]), r["ablation"], other, r["preset"]), []).append(r)
+        first = "per task" if per_task_input(r) else "shared"
+        groups.setdefault(("+".join(r["tasks"]), r["ablation"], first, other, r["preset"]), []).append(r)
     table = []
-    for (tasks, ablation, other, preset), rs in groups.items():
+    for (tasks, ablation, first, other, preset), rs in groups.items():
         rs = sorted(rs, key=lambda r: r["seed"])
         for key in tasks.split("+"):
             rets = [r["per_task"][key]["final_return"] for r in rs]
-            table.append(dict(tasks=tasks, ablation=ablation, other=other, preset=preset, task=key,
+            table.append(dict(tasks=tasks, ablation=ablation, first_layer=first, other=other, preset=preset, task=key,
                               seeds=[r["seed"] for r in rs], returns=rets, mean_return=float(np.mean(rets)),
                               min_return=float(np.min(rets)), max_return=float(np.max(rets)),
                               target=TASKS[key]["target"], single_task=single.get(key, {}).get("mean_return"),
@@ -222,12 +237,18 @@ def report() -> None:
                               env_steps=[r["per_task"][key]["env_steps"] for r in rs],
                               wall_min=float(np.mean([_train_s(r) for r in rs])) / 60,
                               stopped_early=any(r["stopped_early"] for r in rs)))
-    # what an ablation costs: the full model's return minus its own, paired by seed (the same tasks, other settings
-    # and preset), over the seeds both have
-    full = {(t["tasks"], t["other"], t["preset"], t["task"]): dict(zip(t["seeds"], t["returns"], strict=True))
-            for t in table if t["ablation"] == "none"}
+    # what an ablation costs: the return of the model without it minus its own, paired by seed (the same tasks,
+    # other settings and preset), over the seeds both have: an ablation's against the full model of the same first
+    # encoder layer, the shared layer's against the per-task one
+    full = {(t["tasks"], t["first_layer"], t["other"], t["preset"], t["task"]):
+            dict(zip(t["seeds"], t["returns"], strict=True)) for t in table if t["ablation"] == "none"}
     for t in table:
-        ref = full.get((t["tasks"], t["other"], t["preset"], t["task"]), {}) if t["ablation"] != "none" else {}
+        if t["ablation"] != "none":
+            ref = full.get((t["tasks"], t["first_layer"], t["other"], t["preset"], t["task"]), {})
+        elif t["first_layer"] == "shared":
+            ref = full.get((t["tasks"], "per task", t["other"], t["preset"], t["task"]), {})
+        else:
+            ref = {}
         paired = [(s, ref[s] - r) for s, r in zip(t["seeds"], t["returns"], strict=True) if s in ref]
         t["cost_seeds"] = [s for s, _ in paired]
         t["cost"] = float(np.mean([c for _, c in paired])) if paired else None
@@ -247,10 +268,11 @@ def report() -> None:
     def cost_seeds(t: dict) -> str:
         return f" (seeds {', '.join(map(str, t['cost_seeds']))})" if t["cost"] is not None else ""
 
-    lines = ["| tasks | ablation | other settings | task | seeds | mean return | min | max | target | | one-task "
-             "(seeds) | ablation costs | wall min |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| tasks | ablation | first encoder layer | other settings | task | seeds | mean return | min | max | "
+             "target | | one-task (seeds) | ablation costs | wall min |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for t in table:
-        lines.append(f"| {t['tasks']} | {t['ablation']} | {t['other']} | {t['task']} | "
+        lines.append(f"| {t['tasks']} | {t['ablation']} | {t['first_layer']} | {t['other']} | {t['task']} | "
                      f"{', '.join(map(str, t['seeds']))} | **{f(t['mean_return'])}** | {f(t['min_return'])} | "
                      f"{f(t['max_return'])} | {f(t['target'], 0)} | {met(t)} | {f(t['single_task'])} "
                      f"({', '.join(map(str, t['single_task_seeds'] or [])) or '–'}) | {f(t['cost'])}{cost_seeds(t)} | "
@@ -259,15 +281,18 @@ def report() -> None:
         "# Multi-task TD-MPC2, small preset, CPU\n\nOne model for all the tasks of a row group, 20k env steps per task "
         "(episodes round-robin), each task's return the mean of 10 noise-free evaluation episodes at the end; "
         "the one-task column is benchmarks/tdmpc2.py's figure at the same per-task budget and action repeat. "
-        "Ablations: `no-mask` leaves a smaller embodiment's padded action dims free; `no-embedding` has no task "
-        "embedding; `policy-mask` masks the policy alone (planned, executed and seed actions free); their cost is "
-        "the full model's return minus theirs, paired by seed (the seeds in brackets).\n\n"
+        "The full model's encoder has one first layer per task (recede's default); `shared` is TD-MPC2's one "
+        "shared first layer (`per_task_input=false`). Ablations: `no-mask` leaves a smaller embodiment's padded "
+        "action dims free; `no-embedding` has no task embedding; `policy-mask` masks the policy alone (planned, "
+        "executed and seed actions free); their cost is the return of the full model of the same first layer minus "
+        "theirs, the shared layer's cost the per-task layer's return minus its own, paired by seed (the seeds in "
+        "brackets).\n\n"
         + "\n".join(lines)
         + "\n\n![curves](tdmpc2_multitask.png)\n")
     keys = list(dict.fromkeys(t["task"] for t in table))
     fig, axes = plt.subplots(1, len(keys), figsize=(6 * len(keys), 4))
     for ax, key in zip(np.atleast_1d(axes), keys, strict=True):
-        for (tasks, ablation, other, _preset), rs in groups.items():
+        for (tasks, ablation, first, other, _preset), rs in groups.items():
             if key not in tasks.split("+"):
                 continue
             for r in rs:
@@ -276,7 +301,8 @@ def report() -> None:
                 repeat = r["per_task"][key]["action_repeat"]
                 xs = np.cumsum([x["length"] * repeat for x in train])
                 ax.plot(xs, [x["ret"] for x in train], lw=0.8, alpha=0.7,
-                        label=f"{tasks} {ablation}{'' if other == '–' else ' ' + other}, seed {r['seed']}")
+                        label=f"{tasks} {ablation}, {first} first layer{'' if other == '–' else ' ' + other}, "
+                              f"seed {r['seed']}")
         if TASKS[key]["target"] is not None:
             ax.axhline(TASKS[key]["target"], color="grey", lw=0.8, label="target")
         if key in single:

@@ -88,6 +88,10 @@ def test_it_diagnoses_a_multitask_run_and_writes_its_result(tmp_path, monkeypatc
     monkeypatch.setattr("sys.argv", ["x", str(run), "--episodes", "1", "--rest", "5"])
     bench.main()
     assert json.loads((tmp_path / "tdmpc2_reacher_targets_mt.json").read_text())["tasks"][1] == "dmc:reacher-easy"
+    # a run's rows replace its own and keep the other runs' (whose run dirs may be gone)
+    (tmp_path / "tdmpc2_reacher_turns.json").write_text(json.dumps({"runs": [{"run": "gone"}, {"run": "mt"}]}))
     monkeypatch.setattr("sys.argv", ["x", "--turns", str(run)])
     bench.main()
-    assert json.loads((tmp_path / "tdmpc2_reacher_turns.json").read_text())["runs"][0]["run"] == "mt"
+    rows = json.loads((tmp_path / "tdmpc2_reacher_turns.json").read_text())["runs"]
+    assert [r["run"] for r in rows] == ["gone", "mt"] and rows[1]["planned_episodes"] == turns["planned_episodes"]
+    assert "provenance" in rows[1]

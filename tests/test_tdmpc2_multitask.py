@@ -495,26 +495,37 @@ def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path
         dict(task="reacher", action_repeat=4, seed_steps=None, tau=0.05, execute="mean",
              other="lr=0.001, std_min_start=0.5", seeds=[0, 1, 2, 3, 4], mean_return=596.7)]}))
     results = {}
-    for ablation in ("none", "no-mask"):
+    # the full model (a per-task first encoder layer, the default), an ablation of it, and TD-MPC2's shared layer
+    for ablation, first in (("none", "per task"), ("no-mask", "per task"), ("none", "shared")):
+        settings = {"seed_steps": 30, "max_episode_steps": 20, **({"per_task_input": False} if first == "shared"
+                                                                   else {})}
         res = bench.run(("balance", "reacher"), 0, 160, ablation=ablation, preset="debug", final_eval=1,
-                        settings={"seed_steps": 30, "max_episode_steps": 20})
+                        settings=settings)
         assert res["config"]["action_repeat"] == [2, 4] and res["config"]["lr"] == 1e-3
         assert res["config"]["action_mask"] == (ablation == "none")
+        assert bench.per_task_input(res) == (first == "per task")
         assert set(res["per_task"]) == {"balance", "reacher"} and res["updates"] > 0
         for key, repeat in (("balance", 2), ("reacher", 4)):
             mine = res["per_task"][key]
             assert mine["action_repeat"] == repeat and len(mine["final_eval_returns"]) == 1
             assert res["per_task"][key]["env_steps"] >= 80
         path = bench.result_file(res)
-        name = f"tdmpc2_multitask_balance+reacher_{ablation}_max_episode_steps20_seed_steps30_debug_s0.json"
+        # a per-task first layer is in the name, the default or given; the shared layer's results keep their names
+        marker = "_per_task_inputTrue" if first == "per task" else ""
+        name = f"tdmpc2_multitask_balance+reacher_{ablation}_max_episode_steps20{marker}_seed_steps30_debug_s0.json"
         assert path.name == name
         bench.atomic_write_json(path, res)
-        if ablation == "none":  # a result of the floor before b4e0545 is kept as a row of its own
+        if ablation == "none" and first == "per task":  # a result of the floor before b4e0545: a row of its own
             bench.atomic_write_json(path.with_name(path.name.replace("_s0", "_floorall_s0")),
                                     {**res, "std_floor_clock": "all tasks"})
-        results[ablation] = res
+        results[ablation, first] = res
+    # a result made before the option existed (none in its config) had the shared layer
+    legacy = json.loads(json.dumps(results["none", "shared"]))
+    del legacy["config"]["per_task_input"]
+    assert not bench.per_task_input(legacy)
+    assert bench.result_file(legacy) == bench.result_file(results["none", "shared"])
     # an ablation seed the full model lacks counts in the ablation's mean but not in its paired cost
-    lone = json.loads(json.dumps(results["no-mask"]))
+    lone = json.loads(json.dumps(results["no-mask", "per task"]))
     lone["seed"] = 1
     for key in lone["per_task"]:
         lone["per_task"][key]["final_return"] = 12345.0
@@ -525,13 +536,21 @@ def test_the_multitask_benchmark_runs_ablates_and_reports_at_debug_size(tmp_path
     old = [t for t in table if bench.OLD_FLOOR in t["other"]]
     assert len(old) == 2 and all(t["ablation"] == "none" for t in old) and bench.OLD_FLOOR in md
     table = [t for t in table if t not in old]
-    assert {(t["ablation"], t["task"]) for t in table} == {(a, k) for a in ("none", "no-mask")
-                                                           for k in ("balance", "reacher")}
+    assert {(t["ablation"], t["first_layer"], t["task"]) for t in table} == {
+        (a, f, k) for a, f in results for k in ("balance", "reacher")}
+    # per_task_input is the first-layer column, not another setting
+    assert {t["other"] for t in table} == {"max_episode_steps=20, seed_steps=30"}
     assert all(t["single_task"] in (950.4, 596.7) for t in table)
-    for t in (t for t in table if t["ablation"] == "no-mask"):
-        full, ablated = (results[a]["per_task"][t["task"]]["final_return"] for a in ("none", "no-mask"))
-        assert t["seeds"] == [0, 1] and t["mean_return"] == pytest.approx((ablated + 12345.0) / 2)
-        assert t["cost_seeds"] == [0] and t["cost"] == pytest.approx(full - ablated)
+    for t in table:
+        if t["ablation"] == "no-mask":  # against the full model of its first layer
+            full, ablated = (results[a, "per task"]["per_task"][t["task"]]["final_return"] for a in ("none", "no-mask"))
+            assert t["seeds"] == [0, 1] and t["mean_return"] == pytest.approx((ablated + 12345.0) / 2)
+            assert t["cost_seeds"] == [0] and t["cost"] == pytest.approx(full - ablated)
+        elif t["first_layer"] == "shared":  # the shared layer's cost: the per-task layer's return minus its own
+            full, shared = (results["none", f]["per_task"][t["task"]]["final_return"] for f in ("per task", "shared"))
+            assert t["cost_seeds"] == [0] and t["cost"] == pytest.approx(full - shared)
+        else:
+            assert t["cost"] is None
     assert "| no-mask |" in md and "(seeds 0)" in md and (tmp_path / "tdmpc2_multitask.png").is_file()
 
 
@@ -617,9 +636,10 @@ def test_per_task_input_gives_each_task_its_own_first_encoder_layer_and_rows_the
     assert isinstance(one._encoder[0], torch.nn.Linear)  # a one-task model: the same either way
 
 
-def test_per_task_input_trains_saves_and_loads_and_a_one_task_run_refuses_it(tmp_path):
-    agent = mt_agent(MIXED, per_task_input=True)
-    assert agent.model.config.per_task_input
+def test_per_task_input_is_a_multi_task_runs_default_trains_saves_and_loads_and_a_one_task_run_refuses_it(tmp_path):
+    agent = mt_agent(MIXED)  # the default (None): on in a multi-task run
+    assert agent.config.per_task_input is None and agent.model.config.per_task_input
+    assert mt_agent(MIXED, per_task_input=True).model.config.per_task_input
     before = agent.model._encoder[0].weight.detach().clone()
     agent.learn()
     assert not torch.equal(agent.model._encoder[0].weight, before)
@@ -628,7 +648,19 @@ def test_per_task_input_trains_saves_and_loads_and_a_one_task_run_refuses_it(tmp
     assert twin.model.config.per_task_input
     torch.testing.assert_close(twin.model._encoder[0].weight, agent.model._encoder[0].weight)
     assert twin.evaluate(1, seed=3, task="dmc:reacher-easy") == agent.evaluate(1, seed=3, task="dmc:reacher-easy")
+    # False: TD-MPC2's one shared first layer (the ablation); a one-task run has none either way
+    shared = mt_agent(MIXED, per_task_input=False)
+    assert not shared.model.config.per_task_input and isinstance(shared.model._encoder[0], torch.nn.Linear)
+    assert not TDMPC2(config=tdmpc2_preset("cartpole-balance", "debug")).model.config.per_task_input
+    # a run saved before the option existed (no per_task_input in its settings) had the shared layer: it loads so
+    shared.save(tmp_path / "old")
+    state = json.loads((tmp_path / "old" / "state.json").read_text())
+    del state["config"]["per_task_input"]
+    (tmp_path / "old" / "state.json").write_text(json.dumps(state))
+    old = TDMPC2.load(tmp_path / "old")
+    assert old.config.per_task_input is False and isinstance(old.model._encoder[0], torch.nn.Linear)
+    torch.testing.assert_close(old.model._encoder[0].weight, shared.model._encoder[0].weight)
     with pytest.raises(ValueError, match="per_task_input is a setting of multi-task runs"):
         TDMPC2Config(env="cartpole-balance", per_task_input=True)
-    with pytest.raises(ValueError, match="per_task_input must be a bool"):
+    with pytest.raises(ValueError, match="per_task_input must be None or a bool"):
         TDMPC2Config(env=MIXED, per_task_input="yes")

@@ -132,7 +132,7 @@ class TDMPC2(StepBudgetAgent):
         if c.task_dim is not None:
             size["task_dim"] = c.task_dim
         multi = (dict(tasks=self.tasks, action_dims=self.action_dims if c.action_mask else (),
-                      per_task_input=c.per_task_input) if n > 1 else {})
+                      per_task_input=c.per_task_input is not False) if n > 1 else {})
         self.model_config = TDMPC2ModelConfig(obs_dim=self.obs_dim, action_dim=self.action_dim, episodic=episodic,
                                               **multi, **size)
         self.model = TDMPC2Model(self.model_config, device=self.device, seed=c.seed)

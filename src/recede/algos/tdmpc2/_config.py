@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -103,8 +104,9 @@ class TDMPC2Config(RecipeConfig):
             an ablation). One-task runs have none.
         per_task_input: give a multi-task run's encoder one first layer per task (the rest shared), so that the
             observation columns zero-padding shares between embodiments (reacher's offset to its target where
-            balance has its pole's angle) do not share weights (``False``: TD-MPC2's one shared layer). Refused in a
-            one-task run.
+            balance has its pole's angle) do not share weights. ``None``: on in a multi-task run (recede's
+            default; what it changes: benchmarks/README.md, multi-task TD-MPC2); ``False``: TD-MPC2's one shared
+            layer (the ablation); ``True`` is refused in a one-task run.
         action_mask: in a multi-task run of different action sizes, hold each task's padded action dims at zero in
             the policy (its mean, std and noise; its entropy scaled to the task's own dims), in MPPI's samples and
             in random seed actions (``True``: TD-MPC2's); ``False`` is the ablation that leaves them free (the env
@@ -160,7 +162,7 @@ class TDMPC2Config(RecipeConfig):
     checkpoint_every: int = 1
     keep_every: int = 0
     task_dim: int | None = None
-    per_task_input: bool = False
+    per_task_input: bool | None = None
     action_mask: bool | str = True
     q_scale: str = "shared"
     task_sampling: str = "transitions"
@@ -170,6 +172,11 @@ class TDMPC2Config(RecipeConfig):
                                             "checkpoint_every", "keep_every", "max_minutes")
     PLANNING: ClassVar[tuple[str, ...]] = ("horizon", "samples", "policy_samples", "elites", "iterations",
                                            "temperature", "execute", "precision", "compile")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TDMPC2Config:
+        # a run saved before per_task_input existed has TD-MPC2's one shared first encoder layer
+        return super().from_dict({"per_task_input": False, **d})
 
     def validate(self) -> None:
         if self.size not in TDMPC2_SIZES:
@@ -196,8 +203,6 @@ class TDMPC2Config(RecipeConfig):
             raise ValueError(f"bounded_angles is a setting of the dmc:* tasks; {self.env!r} has none")
         if self.task_dim is not None and (not isinstance(self.task_dim, int) or self.task_dim < 0):
             raise ValueError(f"task_dim must be None or an int >= 0, got {self.task_dim!r}")
-        if not isinstance(self.per_task_input, bool):
-            raise ValueError(f"per_task_input must be a bool, got {self.per_task_input!r}")
         if self.per_task_input and len(tasks) < 2:
             raise ValueError(f"per_task_input is a setting of multi-task runs (a comma-separated env); {self.env!r} "
                              "is one task")
