@@ -664,3 +664,23 @@ def test_per_task_input_is_a_multi_task_runs_default_trains_saves_and_loads_and_
         TDMPC2Config(env="cartpole-balance", per_task_input=True)
     with pytest.raises(ValueError, match="per_task_input must be None or a bool"):
         TDMPC2Config(env=MIXED, per_task_input="yes")
+
+
+def test_three_tasks_of_three_embodiments_train_round_robin_in_their_own_sizes_and_reload(tmp_path):
+    # cartpole (obs 4, act 1), cup-catch (8, 2) and the mountain car (2, 1): the largest task is not the first
+    agent = mt_agent("cartpole-balance,dmc:cup-catch,MountainCarContinuous-v0", steps=150)
+    assert (agent.obs_dims, agent.action_dims, agent.obs_dim, agent.action_dim) == ((4, 8, 2), (1, 2, 1), 8, 2)
+    assert tuple(agent.model._encoder[0].weight.shape[:1]) == (3,)  # one first encoder layer per task
+    agent.learn()
+    tasks = [e.info["task"] for e in agent.buffer]
+    assert tasks == [i % 3 for i in range(len(tasks))] and len(tasks) >= 4
+    for e in agent.buffer:  # each task's padded dims are exactly zero in the replay, seed or planned
+        o, a = agent.obs_dims[e.info["task"]], agent.action_dims[e.info["task"]]
+        assert e.obs.shape[1] == 8 and (e.obs[:, o:] == 0).all() and (e.action[:, a:] == 0).all()
+    agent.save(tmp_path / "agent")
+    twin = TDMPC2.load(tmp_path / "agent")
+    for name, o_dim, a_dim in (("cartpole-balance", 4, 1), ("dmc:cup-catch", 8, 2), ("MountainCarContinuous-v0", 2, 1)):
+        env = twin.for_task(name).make_env()  # the task's own sizes; the agent's env is the padded one
+        assert env.observation_space.shape == (o_dim,) and env.action_space.shape == (a_dim,)
+        assert twin.make_env(task=name).observation_space.shape == (8,)
+        assert twin.evaluate(1, seed=3, task=name) == agent.evaluate(1, seed=3, task=name)
