@@ -108,6 +108,21 @@ def test_save_load_acts_identically(trained, tmp_path):
         obs, *_ = env.step(a)
 
 
+def test_return_best_chooses_what_is_executed_and_a_loaded_agent_can_switch_it(trained, tmp_path):
+    agent, _ = trained
+    assert agent.planner.return_best and agent.config.return_best  # the recorded runs' choice
+    agent.save(tmp_path / "a")
+    mean = PlaNet.load(tmp_path / "a", planning={"return_best": False})
+    assert mean.config.return_best is False and mean.planner.return_best is False
+    obs, _ = agent.make_env().reset(seed=5)
+    mean.reset(7)
+    a = mean.act(obs)
+    plan = mean.mpc._held  # the search just made: PlaNet executes the first action of its final mean
+    np.testing.assert_allclose(a, plan.state.mean[0, 0].clamp(-2, 2).numpy(), atol=1e-6)
+    agent.reset(7)
+    assert not np.array_equal(agent.act(obs), a)  # the best sample is not the mean
+
+
 def test_a_run_resumes_with_its_env_steps_and_rows(tmp_path):
     run = tmp_path / "run"
     first = PlaNet(config=_debug(steps=300, final_eval_episodes=0), run_dir=run, tensorboard=False)

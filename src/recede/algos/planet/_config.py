@@ -41,6 +41,9 @@ class PlaNetConfig(RecipeConfig):
         overshooting: latent overshooting distance (0: off, PlaNet's choice for the RSSM).
         horizon, samples, iterations, elites: CEM's search (PlaNet: 12, 1000, 10, 100).
         warm_start: start each step's search from the shifted last plan; ``False`` (PlaNet) from ``N(0, 1)``.
+        return_best: execute the first action of the best sequence CEM evaluated; ``False`` (PlaNet) that of
+            its final mean. With a sampled prior every candidate's return carries its own imagination noise, so
+            the best of ``samples x iterations`` is partly the luckiest draw.
         sample_prior: imagine with samples of the prior (PlaNet); ``False``: with its mean.
         explore_std: Gaussian noise added to executed actions while collecting, in units of the action
             range's half-width (PlaNet: 0.3 on ``[-1, 1]``), then clipped to the bounds.
@@ -82,6 +85,7 @@ class PlaNetConfig(RecipeConfig):
     iterations: int = 10
     elites: int = 100
     warm_start: bool = False
+    return_best: bool = True
     sample_prior: bool = True
     explore_std: float = 0.3
     precision: str = "float32"
@@ -95,8 +99,8 @@ class PlaNetConfig(RecipeConfig):
     RECIPE: ClassVar[str] = "PlaNet"
     RESUMABLE: ClassVar[tuple[str, ...]] = ("steps", "eval_every", "eval_episodes", "final_eval_episodes",
                                             "checkpoint_every", "keep_every", "image_every")
-    PLANNING: ClassVar[tuple[str, ...]] = ("horizon", "samples", "iterations", "elites", "warm_start", "sample_prior",
-                                           "precision")
+    PLANNING: ClassVar[tuple[str, ...]] = ("horizon", "samples", "iterations", "elites", "warm_start", "return_best",
+                                           "sample_prior", "precision")
 
     @property
     def image_size(self) -> int:
@@ -161,4 +165,5 @@ def planet_planner(config: PlaNetConfig, low: Any, high: Any) -> CEM:
     c = config
     low, high = np.asarray(low, np.float32).reshape(-1), np.asarray(high, np.float32).reshape(-1)
     return CEM(horizon=c.horizon, samples=c.samples, iterations=c.iterations, elites=c.elites, action_low=low,
-               action_high=high, action_dim=len(low), init_std=(high - low) / 2, seed=c.seed)
+               action_high=high, action_dim=len(low), init_std=(high - low) / 2, return_best=c.return_best,
+               seed=c.seed)
