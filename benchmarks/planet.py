@@ -342,7 +342,7 @@ def offline(run_dir: Path, variant: str, settings: list[str], updates: int, held
             changes[k] = json.loads(v)
         except json.JSONDecodeError:
             changes[k] = v
-    agent = PlaNet(config=PlaNetConfig(**{**config, **changes, "final_eval_episodes": 0}))
+    agent = PlaNet(config=PlaNetConfig.from_dict({**config, **changes, "final_eval_episodes": 0}))
     stored = list(ReplayBuffer(run_dir / "replay", obs_dtype=np.uint8))
     if len(stored) <= held_out:
         raise SystemExit(f"--offline {run_dir}: {len(stored)} stored episodes, {held_out} to hold out")

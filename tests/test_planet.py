@@ -45,8 +45,11 @@ def test_presets_are_the_papers_and_the_cpus():
             paper.elites, paper.updates_per_episode, paper.precision) == (64, 50, 50, 1000, 12, 10, 100, 100,
                                                                           "float32")
     assert paper.reward_scale == 10.0 and paper.free_nats == 3.0  # PlaNet's code (scripts/configs.py)
+    assert paper.return_best is False  # PlaNet executes the first action of CEM's final mean
     small = planet_preset("dmc:cartpole-swingup", "small")
-    assert small.reward_scale == 10.0
+    assert small.reward_scale == 10.0 and small.return_best is True  # what its recorded figures planned with
+    saved = {k: v for k, v in paper.to_dict().items() if k != "return_best"}  # a run saved before the setting
+    assert type(paper).from_dict(saved).return_best is True
     assert small.image_size == 32 and small.steps == 50_000 and small.final_eval_episodes == 10
     with pytest.raises(ValueError, match="preset"):
         planet_preset(ENV, "huge")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -43,7 +44,9 @@ class PlaNetConfig(RecipeConfig):
         warm_start: start each step's search from the shifted last plan; ``False`` (PlaNet) from ``N(0, 1)``.
         return_best: execute the first action of the best sequence CEM evaluated; ``False`` (PlaNet) that of
             its final mean. With a sampled prior every candidate's return carries its own imagination noise, so
-            the best of ``samples x iterations`` is partly the luckiest draw.
+            the best of ``samples x iterations`` is partly the luckiest draw (on a balance model the mean scored
+            +79 paired, benchmarks/README.md §10). The ``small`` preset keeps ``True``, what its recorded figures
+            were made with, until its swing-up seeds settle it; a run saved before the setting loads with ``True``.
         sample_prior: imagine with samples of the prior (PlaNet); ``False``: with its mean.
         explore_std: Gaussian noise added to executed actions while collecting, in units of the action
             range's half-width (PlaNet: 0.3 on ``[-1, 1]``), then clipped to the bounds.
@@ -85,7 +88,7 @@ class PlaNetConfig(RecipeConfig):
     iterations: int = 10
     elites: int = 100
     warm_start: bool = False
-    return_best: bool = True
+    return_best: bool = False
     sample_prior: bool = True
     explore_std: float = 0.3
     precision: str = "float32"
@@ -101,6 +104,11 @@ class PlaNetConfig(RecipeConfig):
                                             "checkpoint_every", "keep_every", "image_every")
     PLANNING: ClassVar[tuple[str, ...]] = ("horizon", "samples", "iterations", "elites", "warm_start", "return_best",
                                            "sample_prior", "precision")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> PlaNetConfig:
+        # a run saved before return_best existed executed CEM's best sequence
+        return super().from_dict({"return_best": True, **d})
 
     @property
     def image_size(self) -> int:
@@ -137,10 +145,11 @@ class PlaNetConfig(RecipeConfig):
 PLANET_PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(size="paper"),
     "small": dict(size="small", steps=50_000, updates_per_episode=50, batch_size=16, chunk_length=32,
-                  samples=400, iterations=5, elites=40, warm_start=True),
+                  samples=400, iterations=5, elites=40, warm_start=True, return_best=True),
+    # debug: the tests' thresholds were set with reward_scale 1 and the best sequence executed
     "debug": dict(size="debug", steps=800, seed_episodes=2, updates_per_episode=5, batch_size=4, chunk_length=8,
                   horizon=6, samples=32, iterations=2, elites=4, image_every=2, final_eval_episodes=1,
-                  max_episode_steps=50, reward_scale=1.0),  # the tests' thresholds were set with 1
+                  max_episode_steps=50, reward_scale=1.0, return_best=True),
 }
 
 
