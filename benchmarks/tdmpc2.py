@@ -15,6 +15,9 @@ Tasks and targets (issue 5); environment steps = agent steps x action repeat, as
   exploration schedule, MPPI's std floor falling from 0.5 to 0.05 over 100k env steps (TD-MPC2 repeats 2,
   learns at 3e-4 and keeps the floor at 0.05). ``--action-repeat 2 --set lr=3e-4 --set std_min_start=null``
   runs it as the balance task does.
+- ``cup``: ``dmc:cup-catch``, no target of its own (TD-MPC at 20k: 376): the one-task run at the settings of the
+  multi-task model that learns it with balance and reacher (``tdmpc2_multitask.py --tasks balance,reacher,cup``):
+  action repeat 2, learning rate 1e-3, the std floor 0.5 -> 0.05.
 
 ``--set NAME=VALUE`` changes any other ``TDMPC2Config`` setting; each setting that differs from the preset lands
 in the result's file name, and ``--report`` groups the runs by setting.
@@ -73,6 +76,10 @@ TASKS = {
     # exploration schedule (MPPI's std floor 0.5 -> 0.05 over 100k env steps)
     "reacher": dict(env="dmc:reacher-easy", ref="reacher-easy", target=500.0, action_repeat=4,
                     settings=dict(lr=1e-3, std_min_start=0.5)),
+    # no issue target: the one-task run beside the multi-task model's cup-catch (tdmpc2_multitask.py), at that
+    # model's settings (the reacher figure's, for the whole model) and action repeat 2
+    "cup": dict(env="dmc:cup-catch", ref="cup-catch", target=None, action_repeat=2,
+                settings=dict(lr=1e-3, std_min_start=0.5)),
 }
 
 
@@ -302,7 +309,8 @@ def report() -> None:
     from recede.algos import tdmpc2_preset
 
     preset = tdmpc2_preset(TASKS["balance"]["env"], "small")
-    runs = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / "tdmpc2_*_s*.json")))]
+    found = [json.loads(Path(p).read_text()) for p in sorted(glob.glob(str(RESULTS / "tdmpc2_*_s*.json")))]
+    runs = [r for r in found if "task" in r and "final_return" in r]  # not the other tdmpc2_* scripts' files
     if not runs:
         raise SystemExit("no results/tdmpc2_*_s*.json yet: run a task first")
     table = []
@@ -328,7 +336,8 @@ def report() -> None:
         if current:
             ax.plot([np.mean([r["env_steps"] for r in current])], [np.mean([r["final_return"] for r in current])],
                     "rD", ms=9, label=f"recede small, mean of {len(current)} seeds' evaluations")
-        ax.axhline(spec["target"], color="grey", lw=0.8, label=f"target {spec['target']:.0f} at 20k")
+        if spec["target"] is not None:
+            ax.axhline(spec["target"], color="grey", lw=0.8, label=f"target {spec['target']:.0f} at 20k")
         ax.set_xlim(0, 105_000)
         extra = "".join(f", {k}={v:g}" for k, v in spec["settings"].items())
         ax.set_title(f"{spec['env']} (action repeat {spec['action_repeat']}{extra})")

@@ -13,7 +13,7 @@ environment steps per task, beside the one-task runs at the same per-task budget
 Tasks (observation / action sizes): ``balance`` = dmc:cartpole-balance (5 / 1), ``reacher`` = dmc:reacher-easy (6 / 2),
 ``pendulum`` = dmc:pendulum-swingup (3 / 1), ``cup`` = dmc:cup-catch (8 / 2). Targets (issue 18): balance >= 850,
 reacher >= 500 at 20k env steps per task, 3 seeds; the third task has none (it is run once the two-task run meets
-its targets).
+its targets). cup-catch's one-task figure is ``benchmarks/tdmpc2.py --task cup`` (this script's settings, alone).
 
 Settings: the ``small`` preset, each task at the action repeat of its one-task figure (balance 2, reacher 4; the
 third tasks TD-MPC2's 2), and the reacher figure's learning rate 1e-3 and std-floor schedule 0.5 -> 0.05 (one
@@ -67,7 +67,9 @@ TASKS = {
                     single=dict(task="reacher", action_repeat=4, tau=0.05, execute="mean",
                                 other="lr=0.001, std_min_start=0.5")),
     "pendulum": dict(env="dmc:pendulum-swingup", action_repeat=2, target=None, single=None),
-    "cup": dict(env="dmc:cup-catch", action_repeat=2, target=None, single=None),
+    "cup": dict(env="dmc:cup-catch", action_repeat=2, target=None,
+                single=dict(task="cup", action_repeat=2, tau=0.05, execute="mean",
+                            other="lr=0.001, std_min_start=0.5")),
 }
 DEFAULT_TASKS = ("balance", "reacher")
 SETTINGS = dict(lr=1e-3, std_min_start=0.5)  # the reacher figure's, for the whole model
